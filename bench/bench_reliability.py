@@ -86,7 +86,7 @@ def bounds():
     from pydesign import pipeline
 
     out = []
-    for name in ("toy-c32", "fuser-c32"):
+    for name in ("toy-c32", "fuser-c32", "fuser-c32-polytope"):
         cfg, fp = tb.CONFIGS[name]
         result = pipeline.build(rc.EXAMPLES / cfg, **fp)
         wcs = tb.worst_cases(result, restarts=3)

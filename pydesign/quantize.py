@@ -544,19 +544,24 @@ def _error_proxy(F_hat, G_hat, F, G, X, f_x, fT, ws, P, lo, hi, est) -> float:
     return float(err[est])
 
 
-def state_bounds(sampled, design) -> np.ndarray:
+def state_bounds(sampled, design, method: str = "ellipsoid") -> np.ndarray:
     """The guaranteed bound on ``|xa_i|`` [degC] (n,) that sets the state
     formats: per state the tightest of the common-P bound
-    (:func:`state_bound`), the invariant ellipsoids (:func:`ellipsoid_bound`)
-    and, for one mode, the exact l1 bound (:func:`l1_bound`); each is valid
-    on its own. Depends on the design only, not on the word lengths (a
+    (:func:`state_bound`), the invariant ellipsoids (:func:`ellipsoid_bound`),
+    for one mode the exact l1 bound (:func:`l1_bound`) and, for a switched
+    observer with ``method = "polytope"``, the verified invariant polytope
+    (:func:`pydesign.polytope.polytope_bound`: within ~10 % of what a
+    constructed input sequence reaches, minutes instead of seconds); each is
+    valid on its own. Depends on the design only, not on the word lengths (a
     sweep computes it once per design and passes it to :func:`quantize`)."""
     model = sampled.model
     F, G = observer_matrices(sampled, design)
-    return _state_bounds(F, G, *input_box(model), model.sensor.lo, model.sensor.hi, design)
+    return _state_bounds(F, G, *input_box(model), model.sensor.lo, model.sensor.hi, design, method)
 
 
-def _state_bounds(F, G, lo, hi, y_lo, y_hi, design) -> np.ndarray:
+def _state_bounds(F, G, lo, hi, y_lo, y_hi, design, method: str = "ellipsoid") -> np.ndarray:
+    if method not in ("ellipsoid", "polytope"):
+        raise ValueError(f"unknown state bound method {method!r}")
     X = state_bound(F, G, design.P, design.rho, lo, hi, y_lo, y_hi)
     Xe = ellipsoid_bound(F, G, lo, hi, y_lo, y_hi, design.rho)
     if Xe is not None:
@@ -564,6 +569,12 @@ def _state_bounds(F, G, lo, hi, y_lo, y_hi, design) -> np.ndarray:
     Xl = l1_bound(F, G, design.P, design.rho, lo, hi, y_lo, y_hi)
     if Xl is not None:
         X = np.minimum(X, Xl)
+    elif method == "polytope":
+        from .polytope import polytope_bound
+
+        Xp = polytope_bound(F, G, lo, hi, y_lo, y_hi, X)
+        if Xp is not None:
+            X = np.minimum(X, Xp.bound)
     return X
 
 
@@ -582,7 +593,8 @@ def quantize(sampled, design, fp, heater_frac_bits=None, state_bound=None) -> Qu
     ws, wc, fT = fp.state_bits, fp.coef_bits, fp.temperature_frac_bits
     F, G = observer_matrices(sampled, design)
     lo, hi = input_box(model)
-    X = (_state_bounds(F, G, lo, hi, model.sensor.lo, model.sensor.hi, design) if state_bound is None
+    X = (_state_bounds(F, G, lo, hi, model.sensor.lo, model.sensor.hi, design,
+                       getattr(fp, "state_bound", "ellipsoid")) if state_bound is None
          else np.array(state_bound, dtype=float))
     if X.shape != (n,) or not np.all(np.isfinite(X) & (X > 0)):
         raise ValueError(f"state_bound must be {n} positive finite numbers")

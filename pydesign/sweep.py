@@ -275,7 +275,7 @@ def design_group(spec_text: str, spec_name: str, speed: float) -> Group:
                              objective=d.objective, margin=d.margin, solver=d.solver)
     except DesignError as e:
         return Group(speed, label, False, error=str(e), seconds=time.perf_counter() - t0)
-    bound = _quantize.state_bounds(sampled, des)
+    bound = _quantize.state_bounds(sampled, des, sp.fixed_point.state_bound)
     return Group(speed, label, True, sampled=sampled, design=des, bound=bound,
                  seconds=time.perf_counter() - t0)
 

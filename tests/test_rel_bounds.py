@@ -7,11 +7,11 @@ maximum principle until the value stops growing). Checked:
 
 * the float observer never exceeds the proven bound ``state_bound`` (a
   violation would disprove the bound);
-* the ratio reached / proven per state: >= 90 % where the bound is exact
-  (one-mode observers: the l1 bound of ``quantize.l1_bound``); for the
-  switched fuser the ratio is recorded (``test_switched_ratio_reaches_90``
-  is a strict xfail: the invariant-ellipsoid bound is 1.7-2.2x the best
-  input sequence found, see the README's reliability section);
+* the ratio reached / proven per state: >= 90 % for one-mode observers (the
+  exact l1 bound of ``quantize.l1_bound``); for the switched fuser with
+  ``state_bound = "polytope"`` (the verified invariant polytope of
+  ``pydesign.polytope``) 0.89-0.94 (85 % floor; the 90 % goal is a strict
+  xfail), with the default common invariant ellipsoids 0.45-0.60 (40 % floor);
 * the same sequences through the generated C under ASan+UBSan (and the
   Python integer model): bit-exact, ZERO saturations, and the fixed-point
   states within the certificate's error bound of the float states.
@@ -29,9 +29,12 @@ CONFIGS = {
     "toy-c16": ("toy.toml", {"coef_bits": 16}),
     "fuser-c32": ("fuser.toml", {}),
     "fuser-c16-delta": ("fuser.toml", {"coef_bits": 16, "realization": "delta"}),
+    # the verified invariant polytope (pydesign.polytope) instead of ellipsoids
+    "fuser-c32-polytope": ("fuser.toml", {"state_bound": "polytope"}),
 }
-# Ratio floors for the switched observer (regression guard, not the goal).
+# Ratio floors for the switched observer (regression guards, not the goal).
 SWITCHED_FLOOR = 0.40
+POLYTOPE_FLOOR = 0.85
 
 
 def worst_cases(result, restarts: int = 1):
@@ -86,15 +89,25 @@ def test_bound_holds_and_ratio(adversarial, name):
     print(f"\n{name}: bound {np.round(q.state_bound, 2)} reached {np.round(reached, 2)} ratio {np.round(r, 4)}")
     if result.model.n_modes == 1:
         assert np.all(r >= 0.9), r            # the exact l1 bound is attained
+    elif CONFIGS[name][1].get("state_bound") == "polytope":
+        assert np.all(r >= POLYTOPE_FLOOR), r   # measured 0.89-0.94
     else:
-        assert np.all(r >= SWITCHED_FLOOR), r
+        assert np.all(r >= SWITCHED_FLOOR), r     # common invariant ellipsoids: ~2x
 
 
-@pytest.mark.xfail(strict=True, reason="switched bound (common invariant ellipsoid) is conservative: "
-                   "fuser ratios 0.45-0.60; see README 'Reliability figures'")
+@pytest.mark.xfail(strict=True, reason="switched fuser with the invariant polytope: roller and frame "
+                   "at 0.89 of the proven bound, pressure and sensor 0.93; see README 'Reliability figures'")
 def test_switched_ratio_reaches_90(adversarial):
-    _, result, wcs = adversarial("fuser-c32")
+    _, result, wcs = adversarial("fuser-c32-polytope")
     assert np.all(ratios(result, wcs)[1] >= 0.9)
+
+
+def test_polytope_is_tighter_than_ellipsoids(adversarial):
+    """Same design, same worst cases: the polytope bound is below the
+    ellipsoid bound for every state (and still holds, test above)."""
+    _, ell, _ = adversarial("fuser-c32")
+    _, pol, _ = adversarial("fuser-c32-polytope")
+    assert np.all(pol.quantized.state_bound < ell.quantized.state_bound)
 
 
 @pytest.mark.parametrize("name", sorted(CONFIGS))

@@ -1,0 +1,371 @@
+"""Tight state bounds of a SWITCHED observer: a verified invariant template
+polytope (used by :mod:`pydesign.quantize` when ``fixed_point.state_bound =
+"polytope"``).
+
+The absolute-temperature observer ``x+ = F_k x + G_k w`` (modes ``k`` in any
+order, ``w`` in the input box, start ``x0 = y0 1``) keeps every state in
+any set ``T`` that holds the start and is invariant: ``F_k T + G_k W`` inside
+``T`` for every mode. A common invariant ellipsoid is ~2x wider than the
+states can really get for a box of inputs (a box is not round); this module
+builds a polytope ``T = {x : c_j' x <= h_j}`` instead:
+
+1. *Witnesses* (a lower bound): for each ``+-e_i`` (and random directions)
+   the worst mode sequence and bang-bang inputs by the maximum principle
+   (:func:`worst_cases`); the state they reach is a real trajectory of the
+   float observer, so the true bound lies between it and the proven one.
+2. *Template* ``c_j``: facets of the hull of the reached states, ``+-e_i``
+   and the costates of the worst sequences (the directions in which the
+   support of the reachable set propagates), refined once by the costates
+   of the policy that the bound itself finds worst.
+3. The least invariant ``h`` for this template by policy iteration
+   (Gaubert et al., *Static analysis by policy iteration on relational
+   domains*): a policy writes ``max_{x in T} c_j' F_k x`` as ``lam' h`` with
+   ``F_k' c_j = C' lam``, ``lam >= 0`` (LP duality, read off a maximising
+   vertex); each policy's least fixpoint of
+   ``h = max(h0, max_k (b_k + Lam_k h))`` is an LP.
+4. :func:`verify` re-checks the final ``(C, h)`` on its own: for every row
+   and mode a dual certificate ``lam >= 0`` with its residual bounded by the
+   polytope's own box, ``b + lam' h + |r|' box <= h`` in float with a
+   margin, and the start inside. The solver's word is never used.
+
+Shapes: F (M, n, n), G (M, n, d), lo/hi (d,) input box, states in degC.
+Work is done in coordinates ``z = x / s`` with powers of two ``s`` (exact).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class PolytopeBound:
+    """A verified invariant polytope and what it proves.
+
+    bound : (n,) guaranteed ``max |x_i|`` [degC] over every switching
+        sequence and input in the box.
+    reached : (n,) ``max |x_i|`` [degC] that a constructed input/mode
+        sequence really reaches (a lower bound on the true supremum).
+    C : (K, n) unit template rows and h : (K,) their values, in the
+        coordinates ``z = x / scale`` (scale : (n,) powers of two):
+        ``T = {z : C z <= h}``; box_rows : (2, n) the rows of ``+-e_i``.
+    margin : float, the smallest verified slack ``h - (b + lam' h + |r|' box)``.
+    """
+
+    bound: np.ndarray
+    reached: np.ndarray
+    C: np.ndarray
+    h: np.ndarray
+    scale: np.ndarray
+    box_rows: np.ndarray
+    margin: float
+
+
+def _support(V: np.ndarray, wc: np.ndarray, half: np.ndarray) -> np.ndarray:
+    """``max_{w in box} v' w`` for the rows of V (..., d)."""
+    return V @ wc + np.abs(V) @ half
+
+
+def worst_cases(F, G, lo, hi, y_lo, y_hi, C_end: np.ndarray, N: int, iters: int = 6):
+    """Worst-case mode sequences and inputs for ``c' x[N]``, batched over the
+    directions ``C_end`` (K, n).
+
+    For a fixed mode sequence the maximum over the box is exact (inputs at
+    the corner given by the sign of ``G_k' c_{t+1}``, costates
+    ``c_t = F_k' c_{t+1}``, the best start ``y0``); the sequence starts as
+    the best constant mode and is improved by the maximum principle (each
+    step the mode maximising the Hamiltonian ``c_{t+1}' (F_k x_t + G_k w)``
+    along the current costates) while the value grows.
+
+    Returns ``(value (K,), modes (K, N) int, y0 (K,), x_end (K, n))``:
+    ``value = c' x_end`` is reached by the float observer from ``y0 1``."""
+    M, n, _ = F.shape
+    K = len(C_end)
+    wc, half = (lo + hi) / 2, (hi - lo) / 2
+    FT, GT = np.transpose(F, (0, 2, 1)), np.transpose(G, (0, 2, 1))
+    rows = np.arange(K)
+
+    def costates(sig):
+        C = np.empty((N + 1, K, n))
+        C[N] = C_end
+        for t in range(N - 1, -1, -1):
+            C[t] = np.einsum("kij,kj->ki", FT[sig[:, t]], C[t + 1])
+        return C
+
+    def value(sig, C):
+        V = np.einsum("tkdn,tkn->tkd", GT[sig.T], C[1:])
+        s = C[0].sum(axis=1)
+        y0 = np.where(s > 0, y_hi, y_lo)
+        return _support(V, wc, half).sum(axis=0) + s * y0, y0
+
+    best_v, best_sig, best_y0 = np.full(K, -np.inf), np.zeros((K, N), int), np.zeros(K)
+
+    def keep(sig, v, y0):
+        b = v > best_v
+        best_v[b], best_sig[b], best_y0[b] = v[b], sig[b], y0[b]
+
+    for k in range(M):
+        sig = np.full((K, N), k)
+        keep(sig, *value(sig, costates(sig)))
+    sig = best_sig.copy()
+    for _ in range(iters):
+        C = costates(sig)
+        v, y0 = value(sig, C)
+        keep(sig, v, y0)
+        x = np.repeat(y0[:, None], n, axis=1)
+        new = np.empty_like(sig)
+        for t in range(N):
+            Fx = np.einsum("mij,kj->mki", F, x)
+            gc = np.einsum("mdn,kn->mkd", GT, C[t + 1])
+            k = np.argmax(np.einsum("mki,ki->mk", Fx, C[t + 1]) + _support(gc, wc, half), axis=0)
+            new[:, t] = k
+            w = wc + np.where(gc[k, rows] > 0, half, -half)
+            x = Fx[k, rows] + np.einsum("kij,kj->ki", G[k], w)
+        sig = new
+    C = costates(best_sig)
+    x = np.repeat(best_y0[:, None], n, axis=1)
+    for t in range(N):
+        k = best_sig[:, t]
+        gc = np.einsum("kdn,kn->kd", GT[k], C[t + 1])
+        x = np.einsum("kij,kj->ki", F[k], x) + np.einsum("kij,kj->ki", G[k], wc + np.where(gc > 0, half, -half))
+    return best_v, best_sig, best_y0, x
+
+
+class _Scaled:
+    """The observer in coordinates ``z = x / s`` (s: powers of two, exact)."""
+
+    def __init__(self, F, G, lo, hi, y_lo, y_hi, s):
+        self.M, self.n, _ = F.shape
+        self.s = s
+        self.F = F * (s[None, None, :] / s[None, :, None])
+        self.G = G / s[None, :, None]
+        self.wc, self.half = (lo + hi) / 2, (hi - lo) / 2
+        self.z0 = np.outer([y_lo, y_hi], np.ones(self.n)) / s
+
+    def b(self, C):
+        """``max_w c_j' G_k w`` (M, K)."""
+        return np.array([_support(C @ g, self.wc, self.half) for g in self.G])
+
+    def images(self, C):
+        """Rows ``F_k' c_j`` (M, K, n)."""
+        return np.einsum("kj,mji->mki", C, self.F)
+
+
+def _vertices(C, h):
+    """Vertices of ``{z : C z <= h}`` (the origin inside) and, per vertex, the
+    n rows that define it (triangulated)."""
+    from scipy.spatial import HalfspaceIntersection
+
+    hs = HalfspaceIntersection(np.column_stack([C, -h]), np.zeros(C.shape[1]), qhull_options="Qt")
+    return hs.intersections, np.asarray(hs.dual_facets, dtype=int)
+
+
+def _policy(C, V, act, D, R: int = 40, chunk: int = 1500):
+    """Dual certificates for ``max_{z in T} d' z`` for every direction of D
+    (M, K, n): ``lam >= 0`` (M, K, n) on the rows ``cols`` (M, K, n) that
+    define a maximising vertex (the first of its triangulated copies whose
+    cone holds d), and the maxima (M, K). ``missing`` (M, K) marks rows
+    without one (degenerate vertices: solved by LP)."""
+    M, K, n = D.shape
+    cols, lam = np.zeros((M, K, n), int), np.zeros((M, K, n))
+    done, vmax = np.zeros((M, K), bool), np.zeros((M, K))
+    R = min(R, len(V))
+    for m in range(M):
+        for s0 in range(0, K, chunk):
+            Dm = D[m, s0:s0 + chunk]
+            vals = Dm @ V.T
+            vm = vals.max(axis=1)
+            vmax[m, s0:s0 + chunk] = vm
+            tol = 1e-9 * max(1.0, float(np.abs(vm).max()))
+            first = np.argmax(vals, axis=1)
+            top = None
+            for r in range(R):
+                todo = ~done[m, s0:s0 + chunk]
+                if not todo.any():
+                    break
+                if r == 1:   # the other near-maximal copies, best first
+                    top = np.argpartition(-vals, R - 1, axis=1)[:, :R]
+                    top = np.take_along_axis(top, np.argsort(-np.take_along_axis(vals, top, axis=1), axis=1), axis=1)
+                cand = first if r == 0 else top[:, r]
+                sel = todo & (vals[np.arange(len(Dm)), cand] >= vm - tol)
+                if not sel.any():
+                    continue
+                A = C[act[cand[sel]]]
+                with np.errstate(all="ignore"):
+                    try:
+                        l = np.linalg.solve(np.swapaxes(A, -1, -2), Dm[sel][..., None])[..., 0]
+                    except np.linalg.LinAlgError:
+                        l = np.stack([np.linalg.lstsq(a.T, d, rcond=None)[0] for a, d in zip(A, Dm[sel])])
+                ok = np.all(np.isfinite(l), axis=1) & np.all(l >= -1e-12, axis=1)
+                ok &= np.abs(np.einsum("tl,tli->ti", np.nan_to_num(l), A) - Dm[sel]).max(axis=1) <= 1e-9
+                idx = s0 + np.nonzero(sel)[0][ok]
+                cols[m, idx], lam[m, idx], done[m, idx] = act[cand[sel]][ok], np.maximum(l[ok], 0), True
+    return cols, lam, ~done, vmax
+
+
+def _lp_certificate(C, h, d, n):
+    """``min lam' h`` s.t. ``C' lam = d``, ``lam >= 0`` (a basic solution has
+    at most n nonzeros); None if the LP fails."""
+    from scipy.optimize import linprog
+
+    r = linprog(h, A_eq=C.T, b_eq=d, bounds=(0, None), method="highs")
+    if r.status != 0:
+        return None
+    idx = np.argsort(-r.x)[:n]
+    return idx, np.maximum(r.x[idx], 0)
+
+
+def _fill_missing(C, h, D, cols, lam, missing) -> bool:
+    for m, j in zip(*np.nonzero(missing)):
+        got = _lp_certificate(C, h, D[m, j], C.shape[1])
+        if got is None:
+            return False
+        cols[m, j], lam[m, j] = got
+    return True
+
+
+def _least_fixpoint(b, cols, lam, h0, delta):
+    """Least ``h >= h0`` with ``h >= b_k + delta + Lam_k h`` for every mode
+    (an LP: the sum of h is minimal at the least fixpoint); None if none."""
+    from scipy import sparse
+    from scipy.optimize import linprog
+
+    M, K, n = lam.shape
+    rows = np.repeat(np.arange(K), n)
+    A = sparse.vstack([sparse.csr_matrix((lam[k].ravel(), (rows, cols[k].ravel())), shape=(K, K))
+                       - sparse.eye(K) for k in range(M)]).tocsr()
+    r = linprog(np.ones(K), A_ub=A, b_ub=-(b + delta).ravel(), bounds=list(zip(h0, [None] * K)),
+                method="highs")
+    return r.x if r.status == 0 and np.all(np.isfinite(r.x)) else None
+
+
+def _policy_iteration(sys_, C, h, max_iter: int, delta: float, watch):
+    """Policy iteration from ``h`` (K,); returns the smallest invariant ``h``
+    found (or None). Stops when the rows ``watch`` (the box) settle."""
+    h0 = np.max(C @ sys_.z0.T, axis=1)
+    b, D = sys_.b(C), sys_.images(C)
+    best = None
+    for _ in range(max_iter):
+        V, act = _vertices(C, h)
+        cols, lam, missing, vmax = _policy(C, V, act, D)
+        invariant = bool(np.all(np.max(b + vmax, axis=0) <= h)) and bool(np.all(h >= h0))
+        if invariant:
+            prev = best
+            best = h.copy() if best is None else np.minimum(best, h)
+            # converged when the box rows (the bounds) stop moving
+            if prev is not None and np.all(best[watch] >= prev[watch] * (1 - 1e-6)):
+                break
+        if not _fill_missing(C, h, D, cols, lam, missing):
+            break
+        hn = _least_fixpoint(b, cols, lam, h0, delta)
+        if hn is None or not np.all(hn > 0):
+            break
+        h = np.minimum(h, hn) if invariant else hn
+    return best
+
+
+def verify(sys_: _Scaled, C: np.ndarray, h: np.ndarray, box_rows: np.ndarray) -> float | None:
+    """Independent check that ``T = {z : C z <= h}`` holds the start and is
+    invariant. Returns the smallest slack ``h - (b + lam' h + |r|' box)``
+    over rows and modes (must be > 0), None if the check cannot be made.
+    ``box_rows`` (2, n): the rows of ``+e_i`` and ``-e_i`` (the box of T)."""
+    if not np.all(C @ sys_.z0.T <= h[:, None]):
+        return None
+    try:
+        V, act = _vertices(C, h)
+    except Exception:          # qhull: no valid polytope, nothing proven
+        return None
+    D = sys_.images(C)
+    cols, lam, missing, _ = _policy(C, V, act, D)
+    if not _fill_missing(C, h, D, cols, lam, missing):
+        return None
+    box = np.maximum(h[box_rows[0]], h[box_rows[1]])
+    res = D - np.einsum("mkl,mkli->mki", lam, C[cols])
+    up = sys_.b(C) + np.einsum("mkl,mkl->mk", lam, h[cols]) + np.abs(res) @ box
+    return float(np.min(h[None, :] - up))
+
+
+def _unit_rows(C, decimals: int = 7):
+    """Rows normalised, near-duplicates (qhull precision) dropped, first
+    occurrence kept in order."""
+    C = C / np.linalg.norm(C, axis=1)[:, None]
+    _, idx = np.unique(np.round(C, decimals), axis=0, return_index=True)
+    return C[np.sort(idx)]
+
+
+def polytope_bound(F, G, lo, hi, y_lo: float, y_hi: float, X_prior: np.ndarray,
+                   n_random: int = 100, every: int = 5, max_iter: int = 25,
+                   seed: int = 0) -> PolytopeBound | None:
+    """Guaranteed ``max |x_i|`` [degC] (n,) from a verified invariant
+    template polytope (module docstring), or None if none verifies.
+
+    X_prior : (n,) any valid bound (sets the scaling only). n_random :
+    random template directions besides ``+-e_i``; every : costate sampling
+    step along the worst sequences; max_iter : policy iterations per
+    round. Deterministic (seeded)."""
+    from scipy.spatial import ConvexHull
+
+    M, n, _ = F.shape
+    s = 2.0 ** np.round(np.log2(np.maximum(np.asarray(X_prior, float), 1e-300)))
+    sys_ = _Scaled(F, G, lo, hi, y_lo, y_hi, s)
+    r = max(float(np.max(np.abs(np.linalg.eigvals(f)))) for f in F)
+    if not r < 1:
+        return None
+    N = int(min(20000, max(200, np.ceil(np.log(1e-4) / np.log(r)))))
+    rng = np.random.default_rng(seed)
+    U = rng.normal(size=(n_random, n))
+    axes = np.vstack([np.eye(n), -np.eye(n)])
+    dirs = np.vstack([axes, U / s])
+    dirs /= np.linalg.norm(dirs, axis=1)[:, None]
+    val, sig, y0, x_end = worst_cases(F, G, lo, hi, y_lo, y_hi, dirs, N)
+    reached = np.maximum(val[:n], val[n:2 * n])
+    Z = np.vstack([x_end / s, sys_.z0])
+    FT = np.transpose(sys_.F, (0, 2, 1))
+
+    def orbit(starts, seqs):
+        out, c = [], starts.copy()
+        for t in range(seqs.shape[1] - 1, -1, -1):
+            c = np.einsum("kij,kj->ki", FT[seqs[:, t]], c)
+            if (seqs.shape[1] - t) % every == 0:
+                out.append(c)
+        return np.concatenate(out)
+
+    try:
+        hull = ConvexHull(Z).equations[:, :-1]
+        C = _unit_rows(np.vstack([axes, hull, orbit(axes, sig[:2 * n])]))
+        h = np.max(C @ Z.T, axis=1)
+        h = h * (1 + 1e-3 * rng.random(len(h)))       # generic: no degenerate start vertices
+        h = _policy_iteration(sys_, C, h, max_iter, 1e-6, np.arange(2 * n))
+        if h is None:
+            return None
+        # refinement: costates of the policy the bound finds worst, from +-e_i
+        V, _ = _vertices(C, h)
+        # costate of +-x_i in z coordinates (s * e_i): values in degC
+        c, extra, seq_val = np.vstack([np.diag(s), -np.diag(s)]), [], np.zeros(2 * n)
+        for t in range(N):
+            Dm = np.einsum("kj,mji->mki", c, sys_.F)
+            bm = sys_.b(c)
+            k = np.argmax(bm + np.max(Dm @ V.T, axis=2), axis=0)
+            seq_val += bm[k, np.arange(2 * n)]
+            c = Dm[k, np.arange(2 * n)]
+            if (t + 1) % every == 0:
+                extra.append(c.copy())
+        seq_val += np.max(c @ sys_.z0.T, axis=1)         # best start for that sequence
+        reached = np.maximum(reached, np.maximum(seq_val[:n], seq_val[n:]))
+        C2 = _unit_rows(np.vstack([C, np.concatenate(extra)]))
+        # new rows just off the current T (the same set: still invariant,
+        # no degenerate vertices); the old rows keep their values
+        h2 = np.max(C2 @ V.T, axis=1) * (1 + 1e-4 * (1 + rng.random(len(C2))))
+        h2[:len(C)] = h
+        h2 = _policy_iteration(sys_, C2, h2, max_iter, 1e-6, np.arange(2 * n))
+        if h2 is not None:
+            C, h = C2, h2
+    except Exception:          # qhull precision / LP trouble: no polytope, the caller keeps its bound
+        return None
+    box_rows = np.array([[int(np.nonzero(np.all(C == sg * np.eye(n)[i], axis=1))[0][0]) for i in range(n)]
+                         for sg in (1, -1)])
+    margin = verify(sys_, C, h, box_rows)
+    if margin is None or not margin > 0:
+        return None
+    bound = np.maximum(h[box_rows[0]], h[box_rows[1]]) * s * (1 + 1e-9)
+    return PolytopeBound(bound=bound, reached=reached, C=C, h=h, scale=s, box_rows=box_rows, margin=margin)

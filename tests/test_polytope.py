@@ -1,0 +1,58 @@
+"""The verified invariant polytope of pydesign.polytope on a small switched
+system: the bound holds on random and constructed trajectories, lies above
+what is reached, is tighter than the common invariant ellipsoid, and the
+independent check rejects a polytope that is not invariant."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pydesign import polytope, quantize
+
+
+@pytest.fixture(scope="module")
+def system():
+    # two stable 3-state modes that do not commute (a switched observer-like
+    # system), inputs [u, y, a] in a box, start y0 * 1
+    F = np.array([[[0.95, 0.04, -0.10], [0.02, 0.97, -0.20], [0.05, 0.0, 0.90]],
+                  [[0.90, 0.08, -0.05], [0.01, 0.96, -0.30], [0.06, 0.01, 0.88]]])
+    G = np.array([[[0.01, 0.10, 0.0], [0.0, 0.20, 0.01], [0.0, 0.05, 0.0]],
+                  [[0.0, 0.05, 0.01], [0.0, 0.30, 0.0], [0.0, 0.06, 0.01]]])
+    lo, hi = np.array([0.0, -20.0, 0.0]), np.array([750.0, 300.0, 45.0])
+    X0 = quantize.ellipsoid_bound(F, G, lo, hi, -20.0, 300.0, 0.999)
+    assert X0 is not None
+    pb = polytope.polytope_bound(F, G, lo, hi, -20.0, 300.0, X0, n_random=60, every=3)
+    assert pb is not None
+    return F, G, lo, hi, X0, pb
+
+
+def test_bound_is_valid_and_tight(system):
+    F, G, lo, hi, X0, pb = system
+    rng = np.random.default_rng(3)
+    worst = np.zeros(3)
+    for _ in range(20):                      # random switching, random corners
+        x = np.full(3, rng.uniform(-20, 300))
+        for _ in range(600):
+            k = rng.integers(2)
+            x = F[k] @ x + G[k] @ np.where(rng.random(3) < 0.5, lo, hi)
+            worst = np.maximum(worst, np.abs(x))
+    assert np.all(worst <= pb.bound)
+    assert np.all(pb.reached <= pb.bound)
+    assert np.all(pb.bound <= X0)
+    assert np.all(pb.reached >= 0.9 * pb.bound), pb.reached / pb.bound
+    assert pb.margin > 0
+
+
+def test_check_rejects_a_shrunk_polytope(system):
+    F, G, lo, hi, X0, pb = system
+    sys_ = polytope._Scaled(F, G, lo, hi, -20.0, 300.0, pb.scale)
+    assert polytope.verify(sys_, pb.C, pb.h, pb.box_rows) > 0
+    # 5 % smaller is not invariant any more (or no longer holds the start)
+    m = polytope.verify(sys_, pb.C, pb.h * 0.95, pb.box_rows)
+    assert m is None or m < 0
+    # nor is the box of the reached states
+    n = len(X0)
+    C = np.vstack([np.eye(n), -np.eye(n)])
+    box = np.concatenate([pb.reached, pb.reached]) / np.concatenate([pb.scale, pb.scale]) * 0.99
+    m = polytope.verify(sys_, C, box, np.array([np.arange(n), n + np.arange(n)]))
+    assert m is None or m < 0
