@@ -285,12 +285,16 @@ def verify(sys_: _Scaled, C: np.ndarray, h: np.ndarray, box_rows: np.ndarray) ->
     return float(np.min(h[None, :] - up))
 
 
-def _unit_rows(C, decimals: int = 7):
+def _unit_rows(C, decimals: int = 7, exclude=None):
     """Rows normalised, near-duplicates (qhull precision) dropped, first
-    occurrence kept in order."""
+    occurrence kept in order; rows near one of ``exclude`` (unit rows) too."""
     C = C / np.linalg.norm(C, axis=1)[:, None]
     _, idx = np.unique(np.round(C, decimals), axis=0, return_index=True)
-    return C[np.sort(idx)]
+    C = C[np.sort(idx)]
+    if exclude is not None:
+        old = {r.tobytes() for r in np.round(exclude, decimals) + 0.0}
+        C = C[[r.tobytes() not in old for r in np.round(C, decimals) + 0.0]]
+    return C
 
 
 def polytope_bound(F, G, lo, hi, y_lo: float, y_hi: float, X_prior: np.ndarray,
@@ -330,12 +334,13 @@ def polytope_bound(F, G, lo, hi, y_lo: float, y_hi: float, X_prior: np.ndarray,
                 out.append(c)
         return np.concatenate(out)
 
+    box_rows = np.arange(2 * n).reshape(2, n)     # +-e_i: the first rows of every template
     try:
         hull = ConvexHull(Z).equations[:, :-1]
         C = _unit_rows(np.vstack([axes, hull, orbit(axes, sig[:2 * n])]))
         h = np.max(C @ Z.T, axis=1)
         h = h * (1 + 1e-3 * rng.random(len(h)))       # generic: no degenerate start vertices
-        h = _policy_iteration(sys_, C, h, max_iter, 1e-6, np.arange(2 * n))
+        h = _policy_iteration(sys_, C, h, max_iter, 1e-6, box_rows.ravel())
         if h is None:
             return None
         # refinement: costates of the policy the bound finds worst, from +-e_i
@@ -343,7 +348,7 @@ def polytope_bound(F, G, lo, hi, y_lo: float, y_hi: float, X_prior: np.ndarray,
         # costate of +-x_i in z coordinates (s * e_i): values in degC
         c, extra, seq_val = np.vstack([np.diag(s), -np.diag(s)]), [], np.zeros(2 * n)
         for t in range(N):
-            Dm = np.einsum("kj,mji->mki", c, sys_.F)
+            Dm = sys_.images(c)
             bm = sys_.b(c)
             k = np.argmax(bm + np.max(Dm @ V.T, axis=2), axis=0)
             seq_val += bm[k, np.arange(2 * n)]
@@ -352,18 +357,16 @@ def polytope_bound(F, G, lo, hi, y_lo: float, y_hi: float, X_prior: np.ndarray,
                 extra.append(c.copy())
         seq_val += np.max(c @ sys_.z0.T, axis=1)         # best start for that sequence
         reached = np.maximum(reached, np.maximum(seq_val[:n], seq_val[n:]))
-        C2 = _unit_rows(np.vstack([C, np.concatenate(extra)]))
+        C2 = np.vstack([C, _unit_rows(np.concatenate(extra), exclude=C)])
         # new rows just off the current T (the same set: still invariant,
         # no degenerate vertices); the old rows keep their values
         h2 = np.max(C2 @ V.T, axis=1) * (1 + 1e-4 * (1 + rng.random(len(C2))))
         h2[:len(C)] = h
-        h2 = _policy_iteration(sys_, C2, h2, max_iter, 1e-6, np.arange(2 * n))
+        h2 = _policy_iteration(sys_, C2, h2, max_iter, 1e-6, box_rows.ravel())
         if h2 is not None:
             C, h = C2, h2
     except Exception:          # qhull precision / LP trouble: no polytope, the caller keeps its bound
         return None
-    box_rows = np.array([[int(np.nonzero(np.all(C == sg * np.eye(n)[i], axis=1))[0][0]) for i in range(n)]
-                         for sg in (1, -1)])
     margin = verify(sys_, C, h, box_rows)
     if margin is None or not margin > 0:
         return None
