@@ -89,7 +89,7 @@ def bounds():
     for name in ("toy-c32", "fuser-c32", "fuser-c32-polytope"):
         cfg, fp = tb.CONFIGS[name]
         result = pipeline.build(rc.EXAMPLES / cfg, **fp)
-        wcs = tb.worst_cases(result, restarts=3)
+        wcs = tb.worst_cases(result, restarts=max(3, tb.RESTARTS.get(name, 1)))
         reached, r = tb.ratios(result, wcs)
         out.append((name, result.model.state_names, result.quantized.state_bound, reached, r))
     return out

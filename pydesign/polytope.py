@@ -13,10 +13,10 @@ builds a polytope ``T = {x : c_j' x <= h_j}`` instead:
    the worst mode sequence and bang-bang inputs by the maximum principle
    (:func:`worst_cases`); the state they reach is a real trajectory of the
    float observer, so the true bound lies between it and the proven one.
+   More witnesses come from the mode policy the final T finds worst.
 2. *Template* ``c_j``: facets of the hull of the reached states, ``+-e_i``
    and the costates of the worst sequences (the directions in which the
-   support of the reachable set propagates), refined once by the costates
-   of the policy that the bound itself finds worst.
+   support of the reachable set propagates).
 3. The least invariant ``h`` for this template by policy iteration
    (Gaubert et al., *Static analysis by policy iteration on relational
    domains*): a policy writes ``max_{x in T} c_j' F_k x`` as ``lam' h`` with
@@ -27,6 +27,11 @@ builds a polytope ``T = {x : c_j' x <= h_j}`` instead:
    and mode a dual certificate ``lam >= 0`` with its residual bounded by the
    polytope's own box, ``b + lam' h + |r|' box <= h`` in float with a
    margin, and the start inside. The solver's word is never used.
+5. :func:`lookahead` tightens the bound on each ``+-x_i`` below T's own
+   box (by 1-3 % on the fuser): a best-first search over the last modes of
+   a trajectory, whose earlier state lies in the verified T, with certified
+   dual bounds at the leaves. A branch left unexplored keeps its bound, so
+   a smaller search budget makes the bound less tight, never wrong.
 
 Shapes: F (M, n, n), G (M, n, d), lo/hi (d,) input box, states in degC.
 Work is done in coordinates ``z = x / s`` with powers of two ``s`` (exact).
@@ -43,7 +48,8 @@ class PolytopeBound:
     """A verified invariant polytope and what it proves.
 
     bound : (n,) guaranteed ``max |x_i|`` [degC] over every switching
-        sequence and input in the box.
+        sequence and input in the box (the lookahead's, <= box).
+    box : (n,) ``max |x_i|`` [degC] over T itself.
     reached : (n,) ``max |x_i|`` [degC] that a constructed input/mode
         sequence really reaches (a lower bound on the true supremum).
     C : (K, n) unit template rows and h : (K,) their values, in the
@@ -53,6 +59,7 @@ class PolytopeBound:
     """
 
     bound: np.ndarray
+    box: np.ndarray
     reached: np.ndarray
     C: np.ndarray
     h: np.ndarray
@@ -279,34 +286,123 @@ def verify(sys_: _Scaled, C: np.ndarray, h: np.ndarray, box_rows: np.ndarray) ->
     cols, lam, missing, _ = _policy(C, V, act, D)
     if not _fill_missing(C, h, D, cols, lam, missing):
         return None
-    box = np.maximum(h[box_rows[0]], h[box_rows[1]])
-    res = D - np.einsum("mkl,mkli->mki", lam, C[cols])
-    up = sys_.b(C) + np.einsum("mkl,mkl->mk", lam, h[cols]) + np.abs(res) @ box
+    up = sys_.b(C) + _dual_value(C, h, _box(h, box_rows), D, cols, lam)
     return float(np.min(h[None, :] - up))
 
 
-def _unit_rows(C, decimals: int = 7, exclude=None):
+def _box(h, box_rows):
+    """``max |z_i|`` over T (n,): the values of the rows ``+-e_i``."""
+    return np.maximum(h[box_rows[0]], h[box_rows[1]])
+
+
+def _dual_value(C, h, box, D, cols, lam):
+    """Certified ``max_{z in T} d' z <= lam' h + |r|' box`` for the rows d of
+    D (..., n) and multipliers ``lam >= 0`` (..., n) on the rows ``cols``,
+    with the residual ``r = d - C[cols]' lam`` bounded by the box of T."""
+    res = D - np.einsum("...l,...li->...i", lam, C[cols])
+    return np.einsum("...l,...l->...", lam, h[cols]) + np.abs(res) @ box
+
+
+def _support_T(C, h, box, V, act, D, work: set):
+    """Certified upper bounds (K,) of ``max_{z in T} d' z`` for the rows of D
+    (K, n). Dual multipliers come from a maximising vertex, looked for first
+    among the vertices ``work`` (indices into V; a lookahead's costates use a
+    few dozen of the tens of thousands), then among all (which adds the new
+    maximisers to ``work``), then by LP. The bound itself is
+    :func:`_dual_value` (no trust in qhull's vertices)."""
+    sub = np.fromiter(sorted(work), int, len(work)) if work else np.zeros(0, int)
+    if len(sub):
+        cols, lam, missing, _ = _policy(C, V[sub], act[sub], D[None])
+        cols, lam, miss = cols[0], lam[0], missing[0]
+    else:
+        cols, lam = np.zeros(D.shape, int), np.zeros(D.shape)
+        miss = np.ones(len(D), bool)
+    if miss.any():
+        Dm = D[miss]
+        vals = Dm @ V.T
+        vm = vals.max(axis=1)
+        tol = 1e-9 * max(1.0, float(np.abs(vm).max()))
+        work.update(np.nonzero(vals >= vm[:, None] - tol)[1].tolist())
+        c2, l2, m2, _ = _policy(C, V, act, Dm[None])
+        if not _fill_missing(C, h, Dm[None], c2, l2, m2):
+            raise ArithmeticError("no dual certificate for a lookahead costate")
+        cols[miss], lam[miss] = c2[0], l2[0]
+    return _dual_value(C, h, box, D, cols, lam)
+
+
+def _policy_witnesses(sys_: _Scaled, V, N: int) -> np.ndarray:
+    """``max |x_i|`` [degC] (n,) that real sequences reach: backward from
+    ``+-x_i``, each step the mode whose image T bounds worst
+    (``max_w c' G_k w + max_V (F_k' c)' z``), inputs at the maximising
+    corner, best start; N steps."""
+    n, rows = sys_.n, np.arange(2 * sys_.n)
+    c, val = np.vstack([np.diag(sys_.s), -np.diag(sys_.s)]), np.zeros(2 * n)
+    for _ in range(N):
+        Dm, bm = sys_.images(c), sys_.b(c)
+        k = np.argmax(bm + np.max(Dm @ V.T, axis=2), axis=0)
+        val += bm[k, rows]
+        c = Dm[k, rows]
+    val += np.max(c @ sys_.z0.T, axis=1)
+    return np.maximum(val[:n], val[n:])
+
+
+def lookahead(sys_: _Scaled, C, h, box_rows, c0, expansions: int = 100000, batch: int = 1000,
+              stop_at: float = -np.inf, vertices=None) -> float:
+    """A guaranteed ``max c0' z`` over every reachable state, at most the
+    support of the verified invariant T and usually tighter.
+
+    Any state at time t is ``x_t = Phi x_{t-j} + sum of inputs`` over its last
+    j modes, with ``x_{t-j}`` in T (T holds the start and is invariant). Over
+    the tree of backward mode sequences (costates ``c' = F_k' c``, value so
+    far ``A += max_w c' G_k w``), a node bounds all sequences through it by
+    ``A + max_T c`` (certified, :func:`_support_T`) and, for the states of
+    exactly that length, by ``A + max_start c``. Best-first: the ``batch``
+    leaves with the largest bound are expanded into their M children, until
+    ``expansions`` nodes are expanded or the bound is <= ``stop_at``. Returns
+    the max over the leaves' bounds and every node's start value.
+
+    c0 : (n,) direction in z coordinates; the result is in the units of
+    ``c0' z`` (degC for ``c0 = +-s_i e_i``); vertices : ``_vertices(C, h)``
+    if already computed."""
+    V, act = _vertices(C, h) if vertices is None else vertices
+    box, n, work = _box(h, box_rows), len(c0), set()
+    A, Cs = np.zeros(1), np.asarray(c0, float)[None]
+    U = _support_T(C, h, box, V, act, Cs, work)
+    start, done = float(np.max(Cs @ sys_.z0.T)), 0
+    while done < expansions and U.max() > stop_at:
+        k = min(batch, len(U))
+        top = np.argpartition(-U, k - 1)[:k]
+        rest = np.ones(len(U), bool)
+        rest[top] = False
+        A2 = (A[top][None, :] + sys_.b(Cs[top])).ravel()      # (M * k,) mode-major
+        C2 = sys_.images(Cs[top]).reshape(-1, n)
+        U2 = A2 + _support_T(C, h, box, V, act, C2, work)
+        start = max(start, float(np.max(A2 + np.max(C2 @ sys_.z0.T, axis=1))))
+        A, Cs, U = np.concatenate([A[rest], A2]), np.vstack([Cs[rest], C2]), np.concatenate([U[rest], U2])
+        done += k
+    return max(float(U.max()), start)
+
+
+def _unit_rows(C, decimals: int = 7):
     """Rows normalised, near-duplicates (qhull precision) dropped, first
-    occurrence kept in order; rows near one of ``exclude`` (unit rows) too."""
+    occurrence kept in order."""
     C = C / np.linalg.norm(C, axis=1)[:, None]
     _, idx = np.unique(np.round(C, decimals), axis=0, return_index=True)
-    C = C[np.sort(idx)]
-    if exclude is not None:
-        old = {r.tobytes() for r in np.round(exclude, decimals) + 0.0}
-        C = C[[r.tobytes() not in old for r in np.round(C, decimals) + 0.0]]
-    return C
+    return C[np.sort(idx)]
 
 
 def polytope_bound(F, G, lo, hi, y_lo: float, y_hi: float, X_prior: np.ndarray,
                    n_random: int = 100, every: int = 5, max_iter: int = 25,
-                   seed: int = 0) -> PolytopeBound | None:
+                   expansions: int = 100000, seed: int = 0) -> PolytopeBound | None:
     """Guaranteed ``max |x_i|`` [degC] (n,) from a verified invariant
-    template polytope (module docstring), or None if none verifies.
+    template polytope tightened by a lookahead (module docstring), or None
+    if none verifies.
 
     X_prior : (n,) any valid bound (sets the scaling only). n_random :
     random template directions besides ``+-e_i``; every : costate sampling
-    step along the worst sequences; max_iter : policy iterations per
-    round. Deterministic (seeded)."""
+    step along the worst sequences; max_iter : policy iterations;
+    expansions : lookahead nodes per state and sign (:func:`lookahead`).
+    Deterministic (seeded)."""
     from scipy.spatial import ConvexHull
 
     M, n, _ = F.shape
@@ -343,32 +439,24 @@ def polytope_bound(F, G, lo, hi, y_lo: float, y_hi: float, X_prior: np.ndarray,
         h = _policy_iteration(sys_, C, h, max_iter, 1e-6, box_rows.ravel())
         if h is None:
             return None
-        # refinement: costates of the policy the bound finds worst, from +-e_i
-        V, _ = _vertices(C, h)
-        # costate of +-x_i in z coordinates (s * e_i): values in degC
-        c, extra, seq_val = np.vstack([np.diag(s), -np.diag(s)]), [], np.zeros(2 * n)
-        for t in range(N):
-            Dm = sys_.images(c)
-            bm = sys_.b(c)
-            k = np.argmax(bm + np.max(Dm @ V.T, axis=2), axis=0)
-            seq_val += bm[k, np.arange(2 * n)]
-            c = Dm[k, np.arange(2 * n)]
-            if (t + 1) % every == 0:
-                extra.append(c.copy())
-        seq_val += np.max(c @ sys_.z0.T, axis=1)         # best start for that sequence
-        reached = np.maximum(reached, np.maximum(seq_val[:n], seq_val[n:]))
-        C2 = np.vstack([C, _unit_rows(np.concatenate(extra), exclude=C)])
-        # new rows just off the current T (the same set: still invariant,
-        # no degenerate vertices); the old rows keep their values
-        h2 = np.max(C2 @ V.T, axis=1) * (1 + 1e-4 * (1 + rng.random(len(C2))))
-        h2[:len(C)] = h
-        h2 = _policy_iteration(sys_, C2, h2, max_iter, 1e-6, box_rows.ravel())
-        if h2 is not None:
-            C, h = C2, h2
+        margin = verify(sys_, C, h, box_rows)
+        if margin is None or not margin > 0:
+            return None
+        vertices = _vertices(C, h)
+        reached = np.maximum(reached, _policy_witnesses(sys_, vertices[0], N))
+        box = _box(h, box_rows) * s
+        bound = np.empty(n)
+        for i in range(n):
+            # the larger side first; the other one only has to stay below it
+            got = -np.inf
+            for _, sgn in sorted([(h[box_rows[0, i]], 1), (h[box_rows[1, i]], -1)], reverse=True):
+                c0 = np.zeros(n)
+                c0[i] = sgn * s[i]                 # +-x_i in z coordinates: values in degC
+                got = max(got, lookahead(sys_, C, h, box_rows, c0, expansions, stop_at=got,
+                                         vertices=vertices))
+            bound[i] = got
     except Exception:          # qhull precision / LP trouble: no polytope, the caller keeps its bound
         return None
-    margin = verify(sys_, C, h, box_rows)
-    if margin is None or not margin > 0:
-        return None
-    bound = np.maximum(h[box_rows[0]], h[box_rows[1]]) * s * (1 + 1e-9)
-    return PolytopeBound(bound=bound, reached=reached, C=C, h=h, scale=s, box_rows=box_rows, margin=margin)
+    bound = bound * (1 + 1e-9)
+    return PolytopeBound(bound=bound, reached=reached, box=box * (1 + 1e-9), C=C, h=h, scale=s,
+                         box_rows=box_rows, margin=margin)

@@ -252,8 +252,8 @@ class FixedPoint(_Strict):
     temperature_frac_bits: int = Field(default=16, ge=0, le=22)
     # How the state bounds (hence the integer bits of each state) are proven
     # for a switched observer: "ellipsoid" (common invariant ellipsoids,
-    # seconds) or "polytope" (a verified invariant polytope, about 2x
-    # tighter for the fuser, minutes). One-mode observers use the exact l1
+    # seconds) or "polytope" (a verified invariant polytope and a lookahead,
+    # about 2x tighter for the fuser, ~2 minutes). One-mode observers use the exact l1
     # bound either way.
     state_bound: Literal["ellipsoid", "polytope"] = "ellipsoid"
 

@@ -1,7 +1,8 @@
 """The verified invariant polytope of pydesign.polytope on a small switched
 system: the bound holds on random and constructed trajectories, lies above
-what is reached, is tighter than the common invariant ellipsoid, and the
-independent check rejects a polytope that is not invariant."""
+what is reached, is tighter than the common invariant ellipsoid, the
+lookahead tightens it below the polytope's own box, and the independent
+check rejects a polytope that is not invariant."""
 from __future__ import annotations
 
 import numpy as np
@@ -38,9 +39,29 @@ def test_bound_is_valid_and_tight(system):
             worst = np.maximum(worst, np.abs(x))
     assert np.all(worst <= pb.bound)
     assert np.all(pb.reached <= pb.bound)
-    assert np.all(pb.bound <= X0)
-    assert np.all(pb.reached >= 0.9 * pb.bound), pb.reached / pb.bound
+    assert np.all(pb.bound <= pb.box) and np.all(pb.box <= X0)
+    # measured 0.997-0.999 (the box of T alone: 0.94-0.98)
+    assert np.all(pb.reached >= 0.99 * pb.bound), pb.reached / pb.bound
     assert pb.margin > 0
+
+
+def test_lookahead_tightens_the_box(system):
+    """Root only: the support of T on +-x_i (its box); each larger budget
+    is at least as tight, and never below what a real sequence reaches."""
+    F, G, lo, hi, X0, pb = system
+    sys_ = polytope._Scaled(F, G, lo, hi, -20.0, 300.0, pb.scale)
+    n = len(X0)
+    for i in range(n):
+        best = -np.inf
+        for sgn, row in ((1, pb.box_rows[0, i]), (-1, pb.box_rows[1, i])):
+            c0 = np.zeros(n)
+            c0[i] = sgn * pb.scale[i]
+            got = [polytope.lookahead(sys_, pb.C, pb.h, pb.box_rows, c0, e) for e in (0, 100, 3000)]
+            assert np.isclose(got[0], pb.h[row] * pb.scale[i], rtol=1e-12)
+            assert got[1] <= got[0] * (1 + 1e-12) and got[2] <= got[1] * (1 + 1e-12)
+            best = max(best, got[2])
+        assert best < pb.box[i] * (1 - 1e-3)
+        assert best >= pb.reached[i] * (1 - 1e-12)
 
 
 def test_check_rejects_a_shrunk_polytope(system):

@@ -7,11 +7,12 @@ maximum principle until the value stops growing). Checked:
 
 * the float observer never exceeds the proven bound ``state_bound`` (a
   violation would disprove the bound);
-* the ratio reached / proven per state: >= 90 % for one-mode observers (the
-  exact l1 bound of ``quantize.l1_bound``); for the switched fuser with
-  ``state_bound = "polytope"`` (the verified invariant polytope of
-  ``pydesign.polytope``) 0.89-0.94 (85 % floor; the 90 % goal is a strict
-  xfail), with the default common invariant ellipsoids 0.45-0.60 (40 % floor);
+* the ratio reached / proven per state: >= 90 % (the issue's goal) for
+  one-mode observers (the exact l1 bound of ``quantize.l1_bound``) and for
+  the switched fuser with ``state_bound = "polytope"`` (the verified
+  invariant polytope of ``pydesign.polytope`` and its lookahead; measured
+  0.92-0.95 with 8 restarts of the search); with the default common
+  invariant ellipsoids 0.45-0.60 (40 % floor, a regression guard);
 * the same sequences through the generated C under ASan+UBSan (and the
   Python integer model): bit-exact, ZERO saturations, and the fixed-point
   states within the certificate's error bound of the float states.
@@ -32,9 +33,13 @@ CONFIGS = {
     # the verified invariant polytope (pydesign.polytope) instead of ellipsoids
     "fuser-c32-polytope": ("fuser.toml", {"state_bound": "polytope"}),
 }
-# Ratio floors for the switched observer (regression guards, not the goal).
+# Ratio floor for the switched observer with ellipsoid bounds (a regression
+# guard, not the goal: ellipsoids are ~2x wide for a box of inputs).
 SWITCHED_FLOOR = 0.40
-POLYTOPE_FLOOR = 0.85
+# Restarts of the worst-case search (random dwell sequences besides the best
+# constant mode): the polytope bound is tight enough that the search's own
+# shortfall matters (frame node: 0.905 with 1, 0.916 with 8).
+RESTARTS = {"fuser-c32-polytope": 8}
 
 
 def worst_cases(result, restarts: int = 1):
@@ -54,7 +59,7 @@ def adversarial(tmp_path_factory):
             cfg, fp = CONFIGS[name]
             out = tmp_path_factory.mktemp(name) / "obs"
             result = rc.generate(rc.EXAMPLES / cfg, out, **fp)
-            cache[name] = (out, result, worst_cases(result))
+            cache[name] = (out, result, worst_cases(result, RESTARTS.get(name, 1)))
         return cache[name]
     return get
 
@@ -87,19 +92,12 @@ def test_bound_holds_and_ratio(adversarial, name):
         assert np.all(np.abs(xs) <= q.state_bound * (1 + 1e-12)), (w.state, w.sign)
     reached, r = ratios(result, wcs)
     print(f"\n{name}: bound {np.round(q.state_bound, 2)} reached {np.round(reached, 2)} ratio {np.round(r, 4)}")
-    if result.model.n_modes == 1:
-        assert np.all(r >= 0.9), r            # the exact l1 bound is attained
-    elif CONFIGS[name][1].get("state_bound") == "polytope":
-        assert np.all(r >= POLYTOPE_FLOOR), r   # measured 0.89-0.94
+    if result.model.n_modes == 1 or CONFIGS[name][1].get("state_bound") == "polytope":
+        # one mode: the exact l1 bound is attained; switched with the
+        # polytope and its lookahead: measured 0.92-0.95
+        assert np.all(r >= 0.9), r
     else:
         assert np.all(r >= SWITCHED_FLOOR), r     # common invariant ellipsoids: ~2x
-
-
-@pytest.mark.xfail(strict=True, reason="switched fuser with the invariant polytope: roller and frame "
-                   "at 0.89 of the proven bound, pressure and sensor 0.93; see README 'Reliability figures'")
-def test_switched_ratio_reaches_90(adversarial):
-    _, result, wcs = adversarial("fuser-c32-polytope")
-    assert np.all(ratios(result, wcs)[1] >= 0.9)
 
 
 def test_polytope_is_tighter_than_ellipsoids(adversarial):
