@@ -604,8 +604,9 @@ def write(result, out_dir, allow_uncertified: bool = False, backend: str = "fixe
     ``backend``: see :func:`render`."""
     out = Path(out_dir).absolute()
     if not result.certificate.certified and not allow_uncertified:
+        why = "; ".join(" ".join(r.split()) for r in result.certificate.reasons)   # one line
         raise DesignError(f"observer {result.prefix!r} is not certified "
-                          f"(rho_hat = {_g(result.certificate.rho_hat)}); "
+                          f"(rho_hat = {_g(result.certificate.rho_hat)}{': ' + why if why else ''}); "
                           "refusing to emit (use allow_uncertified / --allow-uncertified to emit anyway)")
     if out.exists() and (not out.is_dir() or (any(out.iterdir()) and not (out / "design.json").is_file())):
         raise DesignError(f"{out} exists and is not a pydesign output folder; refusing to replace it")

@@ -612,14 +612,23 @@ def quantize(sampled, design, fp, heater_frac_bits=None, state_bound=None) -> Qu
     # columns of every row up, which can force a smaller row shift (coarser
     # coefficients), so a few uniform headrooms are tried and the one with
     # the smallest predicted fixed-vs-float error (certify.py's formula, in
-    # float) is kept; the exact certificate is still certify.py's.
-    best = None
+    # float) is kept; the exact certificate is still certify.py's. A
+    # headroom whose input coefficients do not fit the coefficient word even
+    # at shift 1 is skipped (more headroom scales them down); only when none
+    # fits is that an error.
+    best, why = None, None
     for head in range(8):
         f_x = f_max - head
-        tabs = _tables(W, f_x, f_u, fT, ws, wc, fp.scaling, delta)
+        try:
+            tabs = _tables(W, f_x, f_u, fT, ws, wc, fp.scaling, delta)
+        except DesignError as e:
+            why = why or e
+            continue
         score = _error_proxy(tabs[4], tabs[5], F, G, X, f_x, fT, ws, design.P, lo, hi, model.estimate_index)
         if best is None or score < best[0]:
             best = (score, f_x, tabs)
+    if best is None:
+        raise why
     _, f_x, (fv, coef, shift, accb, F_hat, G_hat) = best
     amb_const = 0 if model.ambient_runtime else to_fixed(model.ambient_value, fT)
     return Quantized(

@@ -375,6 +375,7 @@ def test_emit_refuses_uncertified(tmp_path):
     with pytest.raises(DesignError, match="not certified") as e:
         emit.write(res, tmp_path / "out")
     assert "\n" not in str(e.value)
+    assert "mode printing: rho_hat^2 P - F'PF not positive definite" in str(e.value)   # the reason
     assert not (tmp_path / "out").exists()
     out = emit.write(res, tmp_path / "out", allow_uncertified=True)
     h = (out / "fuser.h").read_text()

@@ -212,3 +212,29 @@ def test_delta_form_beats_shift_form_at_low_word_length():
         res[real] = (r.certificate.estimate_error_bound, np.abs(np.ldexp(tr.est.astype(float), -q.f_T) - ef).max())
     assert res["delta"][0] < res["shift"][0] / 2, res
     assert res["delta"][1] < res["shift"][1] / 3, res
+
+
+@pytest.mark.parametrize("case, certified", [(97, True), (138, None)])
+def test_format_search_skips_formats_that_cannot_hold_a_coefficient(tmp_path, case, certified):
+    """Corpus cases with 8-bit coefficients and 32-bit states: with the
+    most state fraction bits the bound allows, an input coefficient does
+    not fit the word even at shift 1, and fewer fraction bits scale the
+    input columns down. The format search skips such formats (case 97 is
+    certified with fewer fraction bits; it used to stop); only when none of
+    them fits is it an error (case 138)."""
+    import corpus
+
+    from pydesign import quantize
+    from pydesign.errors import DesignError
+
+    spec = tmp_path / f"c{case}.toml"
+    spec.write_text(corpus.case(case, 20240606).toml)
+    if certified is None:
+        with pytest.raises(DesignError, match="coefficient is too large"):
+            pipeline.build(spec)
+        return
+    r = pipeline.build(spec)
+    q = r.quantized
+    assert r.certificate.certified is certified
+    f_max = np.array([quantize._frac_bits_for(b, q.state_width, 1) for b in q.state_bound])
+    assert np.all(q.f_x < f_max)                 # the most-fraction-bit format was skipped
