@@ -405,7 +405,7 @@ def polytope_bound(F, G, lo, hi, y_lo: float, y_hi: float, X_prior: np.ndarray,
     Deterministic (seeded)."""
     from scipy.spatial import ConvexHull
 
-    M, n, _ = F.shape
+    n = F.shape[1]
     s = 2.0 ** np.round(np.log2(np.maximum(np.asarray(X_prior, float), 1e-300)))
     sys_ = _Scaled(F, G, lo, hi, y_lo, y_hi, s)
     r = max(float(np.max(np.abs(np.linalg.eigvals(f)))) for f in F)

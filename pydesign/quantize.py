@@ -593,9 +593,8 @@ def quantize(sampled, design, fp, heater_frac_bits=None, state_bound=None) -> Qu
     ws, wc, fT = fp.state_bits, fp.coef_bits, fp.temperature_frac_bits
     F, G = observer_matrices(sampled, design)
     lo, hi = input_box(model)
-    X = (_state_bounds(F, G, lo, hi, model.sensor.lo, model.sensor.hi, design,
-                       getattr(fp, "state_bound", "ellipsoid")) if state_bound is None
-         else np.array(state_bound, dtype=float))
+    X = (_state_bounds(F, G, lo, hi, model.sensor.lo, model.sensor.hi, design, fp.state_bound)
+         if state_bound is None else np.array(state_bound, dtype=float))
     if X.shape != (n,) or not np.all(np.isfinite(X) & (X > 0)):
         raise ValueError(f"state_bound must be {n} positive finite numbers")
     # One guard bit: the fixed-point state may exceed the float state by the
@@ -605,7 +604,7 @@ def quantize(sampled, design, fp, heater_frac_bits=None, state_bound=None) -> Qu
         heater_frac_bits = [None] * m
     f_u = np.array([fb if fb is not None else min(30, _frac_bits_for(max(abs(lo[l]), abs(hi[l])), 32, 1))
                     for l, fb in enumerate(heater_frac_bits)], dtype=np.int64)
-    delta = getattr(fp, "realization", "shift") == "delta"
+    delta = fp.realization == "delta"
     W = np.concatenate([F - np.eye(n) if delta else F, G], axis=2)  # (M, n, nv)
     # Headroom: the bound gives the most fraction bits f_max a state may
     # have; fewer are always safe. More state bits also scale the input
