@@ -44,7 +44,7 @@ else()
   endif()
   set(GEN "${CMAKE_BINARY_DIR}/gen")
   file(GLOB _pydesign_inputs CONFIGURE_DEPENDS
-       "${CMAKE_SOURCE_DIR}/pydesign/*.py" "${CMAKE_SOURCE_DIR}/templates/*.j2"
+       "${CMAKE_SOURCE_DIR}/pydesign/*.py" "${CMAKE_SOURCE_DIR}/pydesign/*/*.py" "${CMAKE_SOURCE_DIR}/templates/*.j2"
        "${CMAKE_SOURCE_DIR}/c_runtime/*.h")
   # Fails the build with a clear message if the design's prefix differs.
   file(WRITE "${CMAKE_BINARY_DIR}/pydesign_check_prefix.cmake"
@@ -97,7 +97,7 @@ add_test(NAME observer_selftest COMMAND observer_selftest)
 # --backend float32) is built for the Cortex-M4 with FPU; with
 # PYDESIGN_GENERATED_DIR, pass its float32 folder as PYDESIGN_GENERATED_DIR_F32.
 # The host selftest needs a C library and is not built for the target
-# (processor-in-the-loop runs in pydesign.target, emulated).
+# (processor-in-the-loop runs in pydesign.verify.target, emulated).
 option(PYDESIGN_CROSS "Build the observer for Cortex-M0+/M3/M4 (+ float32 for the M4F)" OFF)
 set(PYDESIGN_GENERATED_DIR_F32 "" CACHE PATH "float32 folder to use instead of running pydesign")
 if(PYDESIGN_CROSS)

@@ -22,7 +22,9 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from pydesign import certify, check, design, discretize, emit, model, pipeline, quantize, reference, regions, spec  # noqa: E402
+from pydesign.core import certify, design, discretize, model, pipeline, quantize, reference, regions, spec  # noqa: E402
+from pydesign.verify import check
+from pydesign.codegen import emit
 from pydesign.errors import DesignError  # noqa: E402
 
 

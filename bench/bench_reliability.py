@@ -33,7 +33,7 @@ import rel_common as rc  # noqa: E402
 
 def sanitizer_suite(steps: int, work: Path):
     import test_rel_sanitizers as ts
-    from pydesign import check
+    from pydesign.verify import check
 
     total, findings, builds = 0, 0, 0
     rows = []
@@ -83,7 +83,7 @@ def fuzz(seconds: int, work: Path):
 
 def bounds():
     import test_rel_bounds as tb
-    from pydesign import pipeline
+    from pydesign.core import pipeline
 
     out = []
     for name in ("toy-c32", "fuser-c32", "fuser-c32-polytope"):

@@ -6,7 +6,7 @@ Run:  .venv/bin/python bench/bench_solvers.py [--seeds 2] [--quick] [--tight]
 per min_gain solve here and still fails verification on some chains).
 
 For each model it solves the shipped problem -- the discrete (delta-plane)
-common-P region LMI of ``pydesign.design`` for ``z_image(region, Ts)`` --
+common-P region LMI of ``pydesign.core.design`` for ``z_image(region, Ts)`` --
 with each solver configuration, then re-checks the returned ``(P, L)`` with
 ``verify_discrete`` (eigvalsh of every region LMI, eigenvalues in the
 z-region, Lyapunov decrease, rho < 1). Columns:
@@ -33,10 +33,10 @@ import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
-from pydesign.design import solve_region_lmi, verify_discrete  # noqa: E402
-from pydesign.discretize import discretize  # noqa: E402
-from pydesign.model import Signal, SwitchedModel  # noqa: E402
-from pydesign.regions import ellipse, z_image  # noqa: E402
+from pydesign.core.design import solve_region_lmi, verify_discrete  # noqa: E402
+from pydesign.core.discretize import discretize  # noqa: E402
+from pydesign.core.model import Signal, SwitchedModel  # noqa: E402
+from pydesign.core.regions import ellipse, z_image  # noqa: E402
 
 MARGIN = 1e-6
 

@@ -25,8 +25,11 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from pydesign import check, emit, reference, sweep  # noqa: E402
-from pydesign import spec as _spec  # noqa: E402
+from pydesign.verify import check
+from pydesign.codegen import emit
+from pydesign.core import reference
+from pydesign.studies import sweep  # noqa: E402
+from pydesign.core import spec as _spec  # noqa: E402
 
 CFG = ROOT / "examples" / "fuser.toml"
 

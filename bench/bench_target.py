@@ -13,7 +13,7 @@ M4 (-O2, soft-float ABI), runs it in the emulator and reports:
   instr/step  executed instructions of one <prefix>_step call, exact (the
               emulator counts them, libgcc callees included), min..max over
               300 in-range steps that visit every mode
-  cycles      estimate from the published cycle tables (pydesign.target:
+  cycles      estimate from the published cycle tables (pydesign.verify.target:
               ARM DDI 0484C / 0337I / 0439B), zero wait states, a range
   flash       text + rodata of the observer (with the libgcc helpers it
               pulls in); state: sizeof(<prefix>_state_t); stack: step's
@@ -42,7 +42,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from pydesign import emit, pipeline, target  # noqa: E402
+from pydesign.codegen import emit
+from pydesign.core import pipeline
+from pydesign.verify import target  # noqa: E402
 
 CPUS = ("cortex-m0plus", "cortex-m3", "cortex-m4")
 STEPS = 300

@@ -7,7 +7,7 @@
 # builds pd_observer_cortex-m0plus / -m3 / -m4 (soft-float ABI) and, for the
 # float32 backend, pd_observer_f32_cortex-m4f (-mfloat-abi=hard
 # -mfpu=fpv4-sp-d16); see the PYDESIGN_CROSS section of CMakeLists.txt.
-# The flags match pydesign.target.cross_flags (the Python cross-build).
+# The flags match pydesign.verify.target.cross_flags (the Python cross-build).
 set(CMAKE_SYSTEM_NAME Generic)
 set(CMAKE_SYSTEM_PROCESSOR arm)
 

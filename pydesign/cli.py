@@ -38,7 +38,8 @@ def _summary(result) -> list[str]:
 
 
 def cmd_generate(args) -> int:
-    from . import emit, pipeline
+    from .codegen import emit
+    from .core import pipeline
 
     result = pipeline.build(args.config, **_fp_overrides(args))
     emit.write(result, Path(args.out), allow_uncertified=args.allow_uncertified,
@@ -62,7 +63,8 @@ def simulate(result, log, backend: str) -> tuple:
     """Run the observer on a log; returns (estimate [degC] (N,), info)."""
     import numpy as np  # lazy: an interrupt during start-up stays one line
 
-    from . import data, reference
+    from .studies import data
+    from .core import reference
 
     q = result.quantized
     y0 = float(log.y[0])
@@ -74,7 +76,8 @@ def simulate(result, log, backend: str) -> tuple:
     if backend == "fixed":
         tr = reference.run_fixed(q, y0i, log.mode, u, y)
         return np.ldexp(tr.est.astype(float), -q.f_T), {"sat_count": tr.sat_count}
-    from . import check, emit
+    from .verify import check
+    from .codegen import emit
     import tempfile
 
     with tempfile.TemporaryDirectory() as tmp:
@@ -97,7 +100,9 @@ def _check_modes(result, log):
 def cmd_simulate(args) -> int:
     import numpy as np  # lazy: an interrupt during start-up stays one line
 
-    from . import atomic, data, pipeline
+    from . import atomic
+    from .studies import data
+    from .core import pipeline
 
     result = pipeline.build(args.config)
     log = data.load_log(args.data, [s.name for s in result.model.inputs], result.model.ambient_value)
@@ -122,7 +127,7 @@ def cmd_simulate(args) -> int:
 
 
 def cmd_check(args) -> int:
-    from . import check
+    from .verify import check
 
     rep = check.check(Path(args.dir), n_random=args.steps)
     print(rep.verdict)
@@ -132,7 +137,10 @@ def cmd_check(args) -> int:
 def cmd_demo(args) -> int:
     import numpy as np  # lazy: an interrupt during start-up stays one line
 
-    from . import check, data, emit, pipeline
+    from .verify import check
+    from .studies import data
+    from .codegen import emit
+    from .core import pipeline
 
     root = Path(__file__).resolve().parent.parent
     cfg = Path(args.config) if args.config else root / "examples" / "fuser.toml"
@@ -196,7 +204,7 @@ def make_parser() -> argparse.ArgumentParser:
     i.add_argument("--nodes", help="number of thermal nodes, or 'auto' (1..4 by validation error)")
     i.add_argument("--no-truth", action="store_true", help="fit from the sensor alone")
     i.add_argument("--fix", nargs="*", default=[], help="parameters to keep at the template value")
-    i.set_defaults(fn=_lazy("identify", "cli_identify"))
+    i.set_defaults(fn=_lazy("studies.identify", "cli_identify"))
     t = sub.add_parser("target-report", help="cross-build for a Cortex-M: flash, RAM, stack, externals, "
                        "instructions per step (emulated)")
     t.add_argument("dir", help="an emitted folder (pydesign generate --out DIR)")
@@ -204,7 +212,7 @@ def make_parser() -> argparse.ArgumentParser:
                    help="cortex-m0plus | cortex-m3 | cortex-m4 | cortex-m4f (FPU, for --backend float32)")
     t.add_argument("--pil-steps", type=int, default=0,
                    help="also check target == host C == Python model on this many random steps")
-    t.set_defaults(fn=_lazy("target", "cli_target_report"))
+    t.set_defaults(fn=_lazy("verify.target", "cli_target_report"))
     w = sub.add_parser("sweep", help="quantization / observer-speed sweep: certified, measured, HTML report")
     w.add_argument("config")
     w.add_argument("--out", required=True, help="output folder: report.html, results.csv, results.json")
@@ -225,10 +233,10 @@ def make_parser() -> argparse.ArgumentParser:
     w.add_argument("--workers", type=int, help="local processes (default: CPU count; 1 = in process)")
     w.add_argument("--scheduler", help="Dask scheduler tcp://HOST:PORT (dask.distributed)")
     w.add_argument("--chunk", type=int, default=16, help="points per task")
-    w.add_argument("--cpu", help="Cortex-M target for code size / instructions per step (pydesign.target)")
+    w.add_argument("--cpu", help="Cortex-M target for code size / instructions per step (pydesign.verify.target)")
     w.add_argument("--no-verify", action="store_true", help="skip re-simulating the recommendation in C")
     w.add_argument("--no-progress", action="store_true", help="no progress bar")
-    w.set_defaults(fn=_lazy("sweep", "cli_sweep"))
+    w.set_defaults(fn=_lazy("studies.sweep", "cli_sweep"))
     pa = sub.add_parser("paper", help="the paper's experiments: toy problem, Table I on data")
     psub = pa.add_subparsers(dest="paper_cmd", required=True, parser_class=_Parser)
     pt = psub.add_parser("toy", help="section III-A: model-based vs model-free (Figs. 5, 8, 9)")
@@ -245,7 +253,7 @@ def make_parser() -> argparse.ArgumentParser:
                     help="default | template | auto (validation on the training logs) | c,ra,rb")
     p1.add_argument("--objective", choices=("min_gain", "feasibility"))
     p1.add_argument("--nodes", type=int, help="thermal nodes (default: the template's)")
-    pa.set_defaults(fn=_lazy("paper", "cli_paper"))
+    pa.set_defaults(fn=_lazy("studies.paper", "cli_paper"))
     return p
 
 

@@ -313,7 +313,8 @@ def evaluate(c: Case, work: Path, check_steps: int = 2000) -> Outcome:
     import time
     import traceback
 
-    from pydesign import check, cli
+    from pydesign.verify import check
+    from pydesign import cli
 
     work = Path(work)
     work.mkdir(parents=True, exist_ok=True)

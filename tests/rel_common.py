@@ -87,7 +87,8 @@ def san_flags(cc: str) -> list:
 # ------------------------------------------------------------- generation
 def generate(config, out: Path, allow_uncertified: bool = False, **fixed_point):
     """pipeline.build + emit.write; returns the PipelineResult."""
-    from pydesign import emit, pipeline
+    from pydesign.codegen import emit
+    from pydesign.core import pipeline
 
     result = pipeline.build(config, **fixed_point)
     emit.write(result, out, allow_uncertified=allow_uncertified)
@@ -113,7 +114,7 @@ def runtime_module(tmp: Path, cdef: str, split: int | None = None):
 
     import cffi
 
-    from pydesign.check import import_cffi
+    from pydesign.verify.check import import_cffi
     from pydesign.resources import runtime_dir
 
     ffi = cffi.FFI()
@@ -128,7 +129,7 @@ def runtime_module(tmp: Path, cdef: str, split: int | None = None):
 
 def compile_exe(sources, exe: Path, include_dirs, cc: str, extra=(), defines=()) -> Path:
     """Strict flags (check.STRICT_FLAGS) + ``extra``; raises CompileError."""
-    from pydesign.check import STRICT_FLAGS, compile_c
+    from pydesign.verify.check import STRICT_FLAGS, compile_c
 
     flags = list(STRICT_FLAGS) + list(extra) + [f"-D{d}" for d in defines]
     return compile_c(list(sources), exe, include_dirs=list(include_dirs), flags=flags, cc=cc, link=True)
@@ -189,9 +190,9 @@ def replay(exe: Path, out: Path, trajs, q=None, tmp: Path | None = None, timeout
     """Run the driver on ``trajs`` and compare every state of every step,
     the estimates, the status codes and the final sat_count with
     ``reference.run_fixed`` (``q`` defaults to the folder's design.json)."""
-    from pydesign.check import load_quantized
-    from pydesign.fixedpoint import UINT32_MAX
-    from pydesign.reference import run_fixed
+    from pydesign.verify.check import load_quantized
+    from pydesign.core.fixedpoint import UINT32_MAX
+    from pydesign.core.reference import run_fixed
 
     doc = design_doc(out)
     q = q if q is not None else load_quantized(out)
@@ -221,8 +222,8 @@ def replay(exe: Path, out: Path, trajs, q=None, tmp: Path | None = None, timeout
 
 def data_trajectory(out: Path, csv: Path):
     """A bundled log in the API's integer formats (one trajectory)."""
-    from pydesign import data
-    from pydesign.check import load_quantized
+    from pydesign.studies import data
+    from pydesign.verify.check import load_quantized
 
     q = load_quantized(out)
     doc = design_doc(out)
@@ -327,7 +328,7 @@ def horizon(F, tol: float = 1e-3, cap: int = 40000) -> int:
 def to_api(q, model, wc: WorstCase):
     """A worst case as one integer trajectory for the C API (inputs at the
     quantized range ends: exactly the declared values up to half an LSB)."""
-    from pydesign.fixedpoint import to_fixed
+    from pydesign.core.fixedpoint import to_fixed
 
     m = q.n_heaters
     N = len(wc.modes)

@@ -10,10 +10,11 @@ import sys
 import numpy as np
 import pytest
 
-from pydesign import check, emit
-from pydesign.check import HostObserver, load_quantized
-from pydesign.fixedpoint import INT32_MAX, INT32_MIN
-from pydesign.reference import ERR_MODE, run_fixed
+from pydesign.verify import check
+from pydesign.codegen import emit
+from pydesign.verify.check import HostObserver, load_quantized
+from pydesign.core.fixedpoint import INT32_MAX, INT32_MIN
+from pydesign.core.reference import ERR_MODE, run_fixed
 from test_emit import FUSER_TOML, VARIANTS, emitted, real_result, synthetic_result  # noqa: F401 (fixture)
 
 
@@ -137,7 +138,7 @@ def test_cli_check_from_folder_alone(emitted, tmp_path):  # noqa: F811
 def test_real_pipeline_bit_exact(tmp_path, example, coef_bits, realization):
     """The shipped examples: generated C == Python integer model over 1e5
     steps (random switching, range extremes, int32 extremes)."""
-    from pydesign import pipeline
+    from pydesign.core import pipeline
 
     res = pipeline.build(FUSER_TOML.parent / f"{example}.toml", coef_bits=coef_bits, realization=realization)
     assert res.certificate.certified

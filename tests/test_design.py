@@ -1,4 +1,4 @@
-"""Tests of pydesign.regions and pydesign.design with the real solver (no mocks).
+"""Tests of pydesign.core.regions and pydesign.core.design with the real solver (no mocks).
 
 Models are built here directly as SwitchedModel objects:
 - the paper's toy problem (C = 2.5 J/K, R = 1.1 W/K, sensor lag T = 5 s),
@@ -13,12 +13,12 @@ import time
 import numpy as np
 import pytest
 
-from pydesign.design import (ContinuousDesign, Design, design, verify_continuous,
+from pydesign.core.design import (ContinuousDesign, Design, design, verify_continuous,
                              verify_discrete)
-from pydesign.discretize import discretize
+from pydesign.core.discretize import discretize
 from pydesign.errors import DesignError
-from pydesign.model import Signal, SwitchedModel
-from pydesign.regions import (Region, disk, ellipse, halfplane, intersection, region_from_dict,
+from pydesign.core.model import Signal, SwitchedModel
+from pydesign.core.regions import (Region, disk, ellipse, halfplane, intersection, region_from_dict,
                               region_warnings, z_image)
 
 MARGIN = 1e-6

@@ -23,17 +23,17 @@ import pytest
 from scipy.linalg import solve_discrete_lyapunov
 from scipy.signal import place_poles
 
-from pydesign import emit
-from pydesign.certify import Certificate, ModeCertificate
-from pydesign.check import STRICT_FLAGS, compile_c, load_design
-from pydesign.design import Design, LmiCheck
-from pydesign.discretize import discretize
+from pydesign.codegen import emit
+from pydesign.core.certify import Certificate, ModeCertificate
+from pydesign.verify.check import STRICT_FLAGS, compile_c, load_design
+from pydesign.core.design import Design, LmiCheck
+from pydesign.core.discretize import discretize
 from pydesign.errors import DesignError
-from pydesign.fixedpoint import INT64_MAX, int_range, to_fixed
-from pydesign.model import Signal, SwitchedModel
-from pydesign.pipeline import PipelineResult
-from pydesign.quantize import Quantized
-from pydesign.regions import Region
+from pydesign.core.fixedpoint import INT64_MAX, int_range, to_fixed
+from pydesign.core.model import Signal, SwitchedModel
+from pydesign.core.pipeline import PipelineResult
+from pydesign.core.quantize import Quantized
+from pydesign.core.regions import Region
 from pydesign.resources import runtime_dir
 
 REPO = Path(__file__).resolve().parent.parent
@@ -162,7 +162,7 @@ _REAL = {}
 
 def real_result(**fixed_point):
     """The pipeline on examples/fuser.toml (cached per option set)."""
-    from pydesign import pipeline
+    from pydesign.core import pipeline
 
     key = tuple(sorted(fixed_point.items()))
     if key not in _REAL:
@@ -193,7 +193,7 @@ def emitted(tmp_path_factory):
 
 
 def test_edge_cases_one_mode_and_no_input(tmp_path):
-    from pydesign.check import check
+    from pydesign.verify.check import check
 
     for name, kw in EDGE.items():
         out = emit.write(reduced(synthetic_result(coef_width=16, kind="random"), **kw), tmp_path / name)

@@ -6,7 +6,7 @@ from apytypes import APyFixed, OverflowMode, QuantizationMode
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from pydesign import fixedpoint as fx
+from pydesign.core import fixedpoint as fx
 import rel_common as rc
 
 I64 = st.integers(min_value=-(1 << 62), max_value=(1 << 62) - 1)

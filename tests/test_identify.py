@@ -8,7 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pydesign import data, discretize, identify, model, spec
+from pydesign.studies import data, identify
+from pydesign.core import discretize, model, spec
 from pydesign.errors import DesignError
 
 # The truth: two nodes, three modes (rotation overrides loss and nip coupling,

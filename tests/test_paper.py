@@ -13,7 +13,9 @@ import numpy as np
 import pytest
 from scipy.signal import lfilter
 
-from pydesign import check, data, model, paper, reference, spec
+from pydesign.verify import check
+from pydesign.studies import data, paper
+from pydesign.core import model, reference, spec
 from pydesign.errors import DesignError
 
 ROOT = Path(__file__).resolve().parent.parent

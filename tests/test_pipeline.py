@@ -5,8 +5,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pydesign import discretize, pipeline, reference
-from pydesign.data import to_int
+from pydesign.core import discretize, pipeline, reference
+from pydesign.studies.data import to_int
 
 ROOT = Path(__file__).resolve().parent.parent
 FUSER = ROOT / "examples" / "fuser.toml"
@@ -150,7 +150,7 @@ def test_exact_certificate_is_exact_not_float(fuser):
     """The rational rho2 really certifies the rational matrices."""
     from fractions import Fraction
 
-    from pydesign.certify import is_posdef
+    from pydesign.core.certify import is_posdef
 
     c, q = fuser.certificate, fuser.quantized
     P = [[Fraction(float(x)) for x in row] for row in c.P_hat]
@@ -189,7 +189,7 @@ def test_continuous_and_discrete_designs_verified(fuser):
 
 
 def _with(path, old, new):
-    from pydesign import spec
+    from pydesign.core import spec
 
     text = Path(path).read_text()
     assert old in text
@@ -199,7 +199,7 @@ def _with(path, old, new):
 def test_delta_form_beats_shift_form_at_low_word_length():
     """At 14-bit coefficients the delta form (F - I stored finely) is both
     better bounded and measurably closer to float on a real log."""
-    from pydesign import data
+    from pydesign.studies import data
 
     log = data.load_log(ROOT / "examples" / "data" / "public_train_1.csv")
     res = {}
@@ -224,7 +224,7 @@ def test_format_search_skips_formats_that_cannot_hold_a_coefficient(tmp_path, ca
     them fits is it an error (case 138)."""
     import corpus
 
-    from pydesign import quantize
+    from pydesign.core import quantize
     from pydesign.errors import DesignError
 
     spec = tmp_path / f"c{case}.toml"

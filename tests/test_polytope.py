@@ -1,4 +1,4 @@
-"""The verified invariant polytope of pydesign.polytope on a small switched
+"""The verified invariant polytope of pydesign.core.polytope on a small switched
 system: the bound holds on random and constructed trajectories, lies above
 what is reached, is tighter than the common invariant ellipsoid, the
 lookahead tightens it below the polytope's own box, and the independent
@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pydesign import polytope, quantize
+from pydesign.core import polytope, quantize
 
 
 @pytest.fixture(scope="module")

@@ -10,7 +10,7 @@ maximum principle until the value stops growing). Checked:
 * the ratio reached / proven per state: >= 90 % (the issue's goal) for
   one-mode observers (the exact l1 bound of ``quantize.l1_bound``) and for
   the switched fuser with ``state_bound = "polytope"`` (the verified
-  invariant polytope of ``pydesign.polytope`` and its lookahead; measured
+  invariant polytope of ``pydesign.core.polytope`` and its lookahead; measured
   0.92-0.95 with 8 restarts of the search); with the default common
   invariant ellipsoids 0.45-0.60 (40 % floor, a regression guard);
 * the same sequences through the generated C under ASan+UBSan (and the
@@ -23,14 +23,14 @@ import numpy as np
 import pytest
 
 import rel_common as rc
-from pydesign import quantize
+from pydesign.core import quantize
 
 CONFIGS = {
     "toy-c32": ("toy.toml", {}),
     "toy-c16": ("toy.toml", {"coef_bits": 16}),
     "fuser-c32": ("fuser.toml", {}),
     "fuser-c16-delta": ("fuser.toml", {"coef_bits": 16, "realization": "delta"}),
-    # the verified invariant polytope (pydesign.polytope) instead of ellipsoids
+    # the verified invariant polytope (pydesign.core.polytope) instead of ellipsoids
     "fuser-c32-polytope": ("fuser.toml", {"state_bound": "polytope"}),
 }
 # Ratio floor for the switched observer with ellipsoid bounds (a regression
@@ -67,7 +67,7 @@ def adversarial(tmp_path_factory):
 def float_states(q, y0, modes, w):
     """States (N + 1, n) of the float observer (``reference.run_float``)
     from ``y0 * 1`` on the physical inputs ``w`` (N, m + 2) = [u, y, a]."""
-    from pydesign.reference import run_float
+    from pydesign.core.reference import run_float
 
     m = q.n_heaters
     return run_float(q, y0, modes, w[:, :m], w[:, m], w[:, m + 1])[1]
@@ -124,7 +124,7 @@ def test_worst_case_in_c_never_saturates(adversarial, tmp_path, name):
     assert rep.returncode == 0 and rep.stderr == "", rep.stderr[-2000:]
     assert rep.mismatches == 0, rep.first
     assert rep.saturations == 0
-    from pydesign.reference import run_fixed
+    from pydesign.core.reference import run_fixed
 
     lsb = np.ldexp(1.0, -q.f_x.astype(int))
     for w, (y0, modes, u, y) in zip(wcs, trajs):

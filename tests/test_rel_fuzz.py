@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 
 import rel_common as rc
-from pydesign import check
+from pydesign.verify import check
 
 TARGETS = {
     # 32-bit coefficients, runtime ambient: fast row forms A and B on the host

@@ -25,7 +25,7 @@ import rel_common as rc
 WRAPPER = r"""
 import builtins, sys, time
 import pydesign.atomic as atomic
-import pydesign.emit as emit
+import pydesign.codegen.emit as emit
 real_open = builtins.open
 def slow_open(path, mode="r", *a, **k):
     f = real_open(path, mode, *a, **k)

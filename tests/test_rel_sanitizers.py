@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 import rel_common as rc
-from pydesign import check
+from pydesign.verify import check
 
 STEPS = 100_000
 CONFIGS = {

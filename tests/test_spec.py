@@ -4,7 +4,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pydesign import model, spec
+from pydesign.core import model, spec
 from pydesign.errors import DesignError
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -13,9 +13,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pydesign import quantize as _quantize
-from pydesign import reference, sweep
-from pydesign import spec as _spec
+from pydesign.core import quantize as _quantize
+from pydesign.core import reference
+from pydesign.studies import sweep
+from pydesign.core import spec as _spec
 
 ROOT = Path(__file__).resolve().parent.parent
 FUSER = ROOT / "examples" / "fuser.toml"
@@ -377,7 +378,7 @@ def test_sweep_cpu_measures_flash_and_instructions(tmp_path):
     instructions per step; 16-bit coefficients are cheaper than 32-bit on
     the Cortex-M0+ (split multiplies, no __aeabi_lmul per product), and
     the recommendation is ranked by instructions."""
-    from pydesign import target
+    from pydesign.verify import target
 
     _require(target.toolchain_missing() or target.emulator_missing())
     out = tmp_path / "cpu"
@@ -402,7 +403,7 @@ def test_sweep_cpu_measures_flash_and_instructions(tmp_path):
 def test_sweep_cpu_bad_choice_is_exit_2(tmp_path, cpu, needle):
     """An unknown CPU, or the FPU target (float32 only), is refused before
     any work: one line, exit 2, nothing written."""
-    from pydesign import target
+    from pydesign.verify import target
 
     r = run_cli("sweep", FUSER, "--out", tmp_path / "o", "--no-progress", "--cpu", cpu, "--coef-bits", "16",
                 "--state-bits", "32", "--speeds", "1", "--datasets", "1", "--steps", "500")

@@ -19,10 +19,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from pydesign import check, emit, target
-from pydesign import fixedpoint as fx
-from pydesign.check import STRICT_FLAGS, HostObserver, compile_c, load_quantized
-from pydesign.reference import run_fixed
+from pydesign.verify import check, target
+from pydesign.codegen import emit
+from pydesign.core import fixedpoint as fx
+from pydesign.verify.check import STRICT_FLAGS, HostObserver, compile_c, load_quantized
+from pydesign.core.reference import run_fixed
 import rel_common as rc
 from test_emit import REPO, VARIANTS, real_result, synthetic_result
 
@@ -365,7 +366,7 @@ def test_float32_folder_and_host_bit_exact(folder, hosts, tmp_path):
 def test_float32_reference_is_float32_arithmetic(folder):
     """The reference differs from float64 arithmetic (it really rounds to
     float32) and from a fused multiply-add order."""
-    from pydesign.reference import run_real_doc
+    from pydesign.core.reference import run_real_doc
 
     doc = check.load_design(folder("fuser16", "float32"))
     y0, modes, u, y = check.real_trajectories(doc, 2000, seed=5)[0]

@@ -61,14 +61,14 @@ from scipy.signal import lfilter, lfilter_zi
 
 from . import data as _data
 from . import identify as _identify
-from . import model as _model
-from . import pipeline as _pipeline
-from . import reference as _reference
-from . import spec as _spec
-from .atomic import atomic_dir
-from .errors import DesignError
+from ..core import model as _model
+from ..core import pipeline as _pipeline
+from ..core import reference as _reference
+from ..core import spec as _spec
+from ..atomic import atomic_dir
+from ..errors import DesignError
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 
 # --------------------------------------------------------------------------
 # toy problem (section III-A)
@@ -682,8 +682,8 @@ def run_table1(train_paths, eval_paths, work: str | Path, config: str | Path | N
     C on every eval log and score (see module doc). ``region``: None
     (DEFAULT_REGION), "template", "auto" (``select_region``), "c,ra,rb" or
     a region dict; ``objective`` overrides the design objective."""
-    from . import check as _check
-    from . import emit as _emit
+    from ..verify import check as _check
+    from ..codegen import emit as _emit
 
     work = Path(work)
     t_start = time.perf_counter()
@@ -707,7 +707,7 @@ def run_table1(train_paths, eval_paths, work: str | Path, config: str | Path | N
 
     reg, obj = _parse_region(region, template)
     if reg != "auto":
-        from .regions import region_from_dict
+        from ..core.regions import region_from_dict
 
         region_from_dict(reg, where="--region")   # one-line DesignError on bad values
     t0 = time.perf_counter()

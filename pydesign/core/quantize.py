@@ -31,7 +31,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import DesignError
+from ..errors import DesignError
 from .fixedpoint import INT64_MAX, to_fixed
 
 
@@ -550,7 +550,7 @@ def state_bounds(sampled, design, method: str = "ellipsoid") -> np.ndarray:
     (:func:`state_bound`), the invariant ellipsoids (:func:`ellipsoid_bound`),
     for one mode the exact l1 bound (:func:`l1_bound`) and, for a switched
     observer with ``method = "polytope"``, the verified invariant polytope
-    (:func:`pydesign.polytope.polytope_bound`: within ~9 % of what a
+    (:func:`pydesign.core.polytope.polytope_bound`: within ~9 % of what a
     constructed input sequence reaches, ~2 minutes instead of seconds); each is
     valid on its own. Depends on the design only, not on the word lengths (a
     sweep computes it once per design and passes it to :func:`quantize`)."""

@@ -43,7 +43,7 @@ import numpy as np
 import scipy.linalg as sla
 
 from .discretize import SampledModel
-from .errors import DesignError
+from ..errors import DesignError
 from .regions import Region, disk, region_warnings, z_image
 
 METHODS = ("discrete", "continuous")

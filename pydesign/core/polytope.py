@@ -1,5 +1,5 @@
 """Tight state bounds of a SWITCHED observer: a verified invariant template
-polytope (used by :mod:`pydesign.quantize` when ``fixed_point.state_bound =
+polytope (used by :mod:`pydesign.core.quantize` when ``fixed_point.state_bound =
 "polytope"``).
 
 The absolute-temperature observer ``x+ = F_k x + G_k w`` (modes ``k`` in any

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import DesignError
+from ..errors import DesignError
 
 
 @dataclass(frozen=True)
@@ -97,7 +97,7 @@ def _thermal_mode(th, mode, sensor_T: float) -> tuple[np.ndarray, np.ndarray]:
 
 
 def build(spec) -> SwitchedModel:
-    """Continuous switched model from a validated :class:`pydesign.spec.Spec`."""
+    """Continuous switched model from a validated :class:`pydesign.core.spec.Spec`."""
     if spec.thermal is not None:
         th = spec.thermal
         mats = [_thermal_mode(th, m, spec.sensor.T) for m in spec.modes]

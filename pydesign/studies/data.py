@@ -9,8 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import DesignError
-from .fixedpoint import INT32_MAX, INT32_MIN
+from ..errors import DesignError
+from ..core.fixedpoint import INT32_MAX, INT32_MIN
 
 REQUIRED = ("t_s", "mode", "y_sensor_c")
 

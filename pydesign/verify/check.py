@@ -26,10 +26,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import DesignError
-from .fixedpoint import INT32_MAX, INT32_MIN, UINT32_MAX
-from .quantize import Quantized
-from .reference import run_fixed
+from ..errors import DesignError
+from ..core.fixedpoint import INT32_MAX, INT32_MIN, UINT32_MAX
+from ..core.quantize import Quantized
+from ..core.reference import run_fixed
 
 STRICT_FLAGS = ["-std=c99", "-O2", "-Wall", "-Wextra", "-Wpedantic", "-Wconversion",
                 "-Wsign-conversion", "-Werror"]
@@ -157,7 +157,7 @@ def build(out_dir, extra_flags=()):
     compiled with ``-ffp-contract=off``."""
     import cffi
 
-    from .emit import render_template
+    from ..codegen.emit import render_template
 
     out_dir = Path(out_dir).resolve()
     doc = load_design(out_dir)
@@ -373,7 +373,7 @@ def _same_bits(a, b) -> np.ndarray:
 def check_real(out_dir, n_random: int = 100000, seed: int = 0, host=None) -> "CheckReport":
     """Float backends: the host build against ``reference.run_real``, bit
     for bit (NaN payloads aside), on :func:`real_trajectories`."""
-    from .reference import run_real_doc
+    from ..core.reference import run_real_doc
 
     doc = load_design(out_dir)
     host = host or HostObserver(out_dir)

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import DesignError
+from ..errors import DesignError
 
 _PLANES = ("s", "z", "w")
 _UNITS = {"s": "rad/s", "z": "", "w": "rad/s (delta plane)"}

@@ -1,7 +1,7 @@
 """Stage 7 -- emit: the firmware folder.
 
 Canonicalize/render split (as in CVXPYgen): :func:`canonicalize` turns a
-:class:`~pydesign.pipeline.PipelineResult` into a plain dict in which every
+:class:`~pydesign.core.pipeline.PipelineResult` into a plain dict in which every
 number is already a C literal or a formatted string; the Jinja2 templates in
 ``templates/`` only lay them out. Output folder::
 
@@ -27,12 +27,12 @@ from pathlib import Path
 import jinja2
 import numpy as np
 
-from . import __version__
-from .atomic import atomic_dir
-from .errors import DesignError
-from .fixedpoint import INT32_MAX, INT32_MIN, INT64_MAX, int_range, to_fixed
-from .reference import run_fixed
-from .resources import runtime_dir, templates_dir
+from .. import __version__
+from ..atomic import atomic_dir
+from ..errors import DesignError
+from ..core.fixedpoint import INT32_MAX, INT32_MIN, INT64_MAX, int_range, to_fixed
+from ..core.reference import run_fixed
+from ..resources import runtime_dir, templates_dir
 
 GENERATOR = f"pydesign {__version__}"
 FORMAT = "pydesign-observer/1"
@@ -528,7 +528,7 @@ def canonicalize_real(result, backend: str = "float32") -> dict:
     the same design, the unquantized matrices rounded to float32 (float64
     for the bench-only ``double``), exact hexadecimal literals; the
     selftest's expected bits come from ``reference.run_real``."""
-    from .reference import real_tables, run_real
+    from ..core.reference import real_tables, run_real
 
     if backend not in _REAL:
         raise DesignError(f"unknown backend {backend!r}; choose one of {', '.join(BACKENDS)}")

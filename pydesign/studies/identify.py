@@ -45,10 +45,10 @@ import numpy as np
 from scipy.optimize import least_squares
 from scipy.signal import lfilter
 
-from . import spec as _spec
-from .atomic import atomic_file
+from ..core import spec as _spec
+from ..atomic import atomic_file
 from .data import Log, load_log
-from .errors import DesignError
+from ..errors import DesignError
 
 REL_STD_MAX = 0.5        # refuse a parameter whose relative 1-sigma exceeds this
 COLD_TOL_K = 5.0         # |first reading - ambient| below this: cold start
@@ -106,7 +106,7 @@ class IdentResult:
     rms_per_mode : mode name -> {"theta": K or nan, "y": K, "samples": n}.
     nodes : int, N thermal nodes (states are N + sensor).
     messages : tuple of str, report lines (fit, scale, quality caveats).
-    spec : the fitted :class:`pydesign.spec.Spec` (other sections from the
+    spec : the fitted :class:`pydesign.core.spec.Spec` (other sections from the
         template); :func:`write_toml` writes it.
     free : tuple of the fitted parameter names.
     x0 : log name -> (N + 1,) initial deviations from ambient [K] used.
@@ -886,9 +886,9 @@ def identify(logs: Sequence[Log], template, nodes: int | str | None = None, free
              prune: bool = True) -> IdentResult:
     """Gray-box fit of the template's thermal network to operation logs.
 
-    logs : list of :class:`pydesign.data.Log` (Ts of the template; mode ids
+    logs : list of :class:`pydesign.studies.data.Log` (Ts of the template; mode ids
         index ``template.modes``; ``u`` (L, m) heater powers [W]).
-    template : validated thermal :class:`pydesign.spec.Spec`; gives the
+    template : validated thermal :class:`pydesign.core.spec.Spec`; gives the
         structure, the start values and every non-thermal section.
     nodes : N thermal nodes (default: the template's); fewer drop the last
         template nodes (lumped into the losses), more add nodes ``n<k>``
@@ -1052,7 +1052,7 @@ def write_toml(result: IdentResult, template, path: str | Path) -> str:
         kept, ``[thermal]``, ``[[modes]]`` and ``sensor.T`` are replaced.
     The written text is re-parsed and built (``model.build``) before it is
     moved into place. Returns the text."""
-    from . import model as _model
+    from ..core import model as _model
 
     if isinstance(template, str):
         try:

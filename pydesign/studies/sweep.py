@@ -58,8 +58,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import DesignError
-from .fixedpoint import INT32_MAX, INT32_MIN
+from ..errors import DesignError
+from ..core.fixedpoint import INT32_MAX, INT32_MIN
 
 #: realizations in grid order
 REALIZATIONS = ("shift", "delta")
@@ -105,7 +105,7 @@ class Grid:
     dwell_s : (min, max) [s] of the simulated mode dwell times.
     chunk : points per task (one speed per task).
     cpu : Cortex-M target (cortex-m0plus | cortex-m3 | cortex-m4) for code
-        size and emulated instructions per step (``pydesign.target``; needs
+        size and emulated instructions per step (``pydesign.verify.target``; needs
         arm-none-eabi-gcc and unicorn, else a DesignError).
     """
 
@@ -216,7 +216,7 @@ def scale_region(region: dict, factor: float) -> dict:
 def speed_spec(spec, factor: float, **fixed_point):
     """A validated copy of ``spec`` with the region scaled and optional
     ``[fixed_point]`` overrides."""
-    from . import spec as _spec
+    from ..core import spec as _spec
 
     d = spec.model_dump()
     d["region"] = scale_region(d["region"], float(factor))
@@ -228,7 +228,7 @@ def speed_spec(spec, factor: float, **fixed_point):
 
 
 def region_label(spec, factor: float) -> str:
-    from . import regions as _regions
+    from ..core import regions as _regions
 
     return _regions.region_from_dict(scale_region(spec.region.model_dump(), factor)).name
 
@@ -256,12 +256,12 @@ class Group:
 
 def design_group(spec_text: str, spec_name: str, speed: float) -> Group:
     """Design one speed (a worker task): LMI design + the state bound SDP."""
-    from . import design as _design
-    from . import discretize as _discretize
-    from . import model as _model
-    from . import quantize as _quantize
-    from . import regions as _regions
-    from . import spec as _spec
+    from ..core import design as _design
+    from ..core import discretize as _discretize
+    from ..core import model as _model
+    from ..core import quantize as _quantize
+    from ..core import regions as _regions
+    from ..core import spec as _spec
 
     t0 = time.perf_counter()
     spec = _spec.parse(spec_text, spec_name)
@@ -283,9 +283,9 @@ def design_group(spec_text: str, spec_name: str, speed: float) -> Group:
 def quantize_point(spec, group: Group, realization: str, coef_bits: int, state_bits: int):
     """Quantize + exactly certify one point of a feasible group. Returns
     ``(PipelineResult, None)`` or ``(None, reason)`` if quantization fails."""
-    from . import certify as _certify
-    from . import pipeline as _pipeline
-    from . import quantize as _quantize
+    from ..core import certify as _certify
+    from ..core import pipeline as _pipeline
+    from ..core import quantize as _quantize
 
     sp = speed_spec(spec, group.speed, coef_bits=int(coef_bits), state_bits=int(state_bits),
                     realization=realization)
@@ -306,8 +306,8 @@ def quantize_point(spec, group: Group, realization: str, coef_bits: int, state_b
 def build_point(config, speed: float, realization: str, coef_bits: int, state_bits: int):
     """Independent rebuild of one sweep point from the design file through
     ``pipeline.run`` (a fresh design; used to re-check a recommendation)."""
-    from . import pipeline as _pipeline
-    from . import spec as _spec
+    from ..core import pipeline as _pipeline
+    from ..core import spec as _spec
 
     spec, h = _spec.load(config)
     sp = speed_spec(spec, speed, coef_bits=int(coef_bits), state_bits=int(state_bits),
@@ -343,7 +343,7 @@ def simulate_plant(model, n_steps: int, seed: int, index: int, mismatch: float =
     a few degC from the observer's uniform guess). The
     plant is the model with a per-mode relative error ``mismatch`` on the
     rows of the unmeasured states (see :class:`Grid`)."""
-    from .discretize import zoh
+    from ..core.discretize import zoh
 
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), 1, int(index)]))
     M, n = model.n_modes, model.n_states
@@ -541,7 +541,7 @@ def simulate_batch(qs, modes: np.ndarray, w: np.ndarray, y0: np.ndarray, F=None,
 
     Exactness: every partial sum is bounded by ``acc_bound`` < 2**63
     (``quantize.py``), so int64 products and sums equal the C's."""
-    from .reference import init_state
+    from ..core.reference import init_state
 
     q0 = qs[0]
     P = len(qs)
@@ -744,7 +744,7 @@ def run_chunk(spec_text: str, spec_name: str, group: Group, points: list, traj: 
     """A worker task: quantize, certify and simulate a chunk of points of one
     speed on the simulated data sets ``traj`` and the logs ``log_traj``.
     Returns {"rows": [...], "points": [...], "seconds": float, "sim_steps": int}."""
-    from . import spec as _spec
+    from ..core import spec as _spec
 
     t0 = time.perf_counter()
     spec = _spec.parse(spec_text, spec_name)
@@ -913,7 +913,7 @@ def check_cpu(cpu: str) -> str:
     """The canonical CPU name for ``--cpu``, or DesignError (unknown CPU, or
     the cross compiler / emulator missing: asked-for figures are not
     silently left out)."""
-    from . import target
+    from ..verify import target
 
     c = target.get_cpu(cpu)
     if c.name not in target.FIXED_CPUS:
@@ -928,12 +928,13 @@ def check_cpu(cpu: str) -> str:
 def _target_costs(ok, rows, cpu: str) -> None:
     """Flash bytes (text + rodata, libgcc helpers linked in) and mean
     instructions per step (500 emulated in-range steps) on ``cpu``
-    (``pydesign.target``). A point whose C does not cross-build keeps
+    (``pydesign.verify.target``). A point whose C does not cross-build keeps
     empty cost columns (its row is still a result)."""
     import tempfile
 
-    from . import emit, target
-    from .check import random_trajectories
+    from ..codegen import emit
+    from ..verify import target
+    from ..verify.check import random_trajectories
 
     by_point = {}
     for pid, pt, res in ok:
@@ -1054,8 +1055,8 @@ def run_sweep(config, grid: Grid, data=(), scheduler: str | None = None, workers
     """Run the whole sweep (see the module docstring); returns a
     :class:`SweepResult` (nothing is written)."""
     from . import data as _data
-    from . import model as _model
-    from . import spec as _spec
+    from ..core import model as _model
+    from ..core import spec as _spec
 
     grid.validate()
     if grid.cpu:
@@ -1246,8 +1247,9 @@ def verify_recommendation(res: SweepResult, seed_offset: int = 1000, tries: int 
     against the C bit for bit on the same data."""
     import tempfile
 
-    from . import check, emit
-    from .check import compiler
+    from ..verify import check
+    from ..codegen import emit
+    from ..verify.check import compiler
 
     grid = res.grid
     import shutil
@@ -1256,7 +1258,7 @@ def verify_recommendation(res: SweepResult, seed_offset: int = 1000, tries: int 
         return {"skipped": f"no C compiler ({compiler()}) for the re-simulation"}
     if grid.datasets == 0:
         return {"skipped": "no simulated data sets (--datasets 0): nothing to re-simulate"}
-    from . import spec as _spec
+    from ..core import spec as _spec
 
     spec = _spec.parse(res.spec_text, res.spec_name)
     cands = res.recommendation.get("candidates", [])[:tries]
@@ -1307,7 +1309,7 @@ def verify_recommendation(res: SweepResult, seed_offset: int = 1000, tries: int 
 def write_outputs(res: SweepResult, out_dir) -> Path:
     """Write ``report.html``, ``results.csv`` and ``results.json`` into
     ``out_dir`` atomically (all or nothing)."""
-    from .atomic import atomic_dir
+    from ..atomic import atomic_dir
 
     out = Path(out_dir).absolute()
     if out.exists() and (not out.is_dir() or (any(out.iterdir()) and not (out / "results.json").is_file())):
@@ -1754,7 +1756,7 @@ def _trace_figure(res: SweepResult, nom: dict):
     at the nominal noise and ADC: temperatures (left) and errors (right)."""
     import matplotlib.pyplot as plt
 
-    from . import spec as _spec
+    from ..core import spec as _spec
 
     g = res.grid
     picks, real, cb, sb = trace_picks(res)
@@ -1836,7 +1838,7 @@ def summary_table(res: SweepResult):
 
 
 def cli_sweep(args) -> int:
-    """``pydesign sweep``: see :mod:`pydesign.sweep`."""
+    """``pydesign sweep``: see :mod:`pydesign.studies.sweep`."""
     from rich.console import Console
 
     grid = Grid(
