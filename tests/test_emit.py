@@ -300,7 +300,7 @@ def test_render_is_deterministic_across_processes(tmp_path):
     assert a == b
     digest = hashlib.sha256(json.dumps(a, sort_keys=True).encode()).hexdigest()
     code = ("import sys, json, hashlib; sys.path.insert(0, %r)\n"
-            "from test_emit import synthetic_result\nfrom pydesign import emit\n"
+            "from test_emit import synthetic_result\nfrom pydesign.codegen import emit\n"
             "a = emit.render(synthetic_result(coef_width=16, kind='random'))\n"
             "print(hashlib.sha256(json.dumps(a, sort_keys=True).encode()).hexdigest())") % str(REPO / "tests")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
