@@ -455,3 +455,83 @@ def test_fuser_5x5_is_fast():
     dt = time.perf_counter() - t0
     _assert_discrete_ok(sd, d, reg)
     assert dt < 2.0, f"5x5 design took {dt:.2f} s"
+
+
+# ----------------------------------------------------------- h2 objective
+from pydesign.core.design import BACKOFF_H2, error_covariance, kalman_predictor  # noqa: E402
+
+RC_LOOSE = ellipse(1.0, 0.99, 3.0)   # reaches Re s = -0.01: barely constrains the gains
+
+
+def _noise(n):
+    return [0.01] * n, 0.1
+
+
+def test_kalman_and_lyapunov_agree(rc):
+    """The DARE predictor and the Lyapunov solve are independent routes to the
+    same steady covariance for the Kalman gain."""
+    W, V = np.diag(np.full(rc.model.n_states, 1e-4)), 0.01
+    for k in range(rc.model.n_modes):
+        L, X = kalman_predictor(rc.Phi[k], rc.model.C, W, V)
+        X2 = error_covariance(rc.Phi[k] - L @ rc.model.C, L, W, V)
+        assert np.allclose(X, X2, rtol=1e-6, atol=1e-12)
+
+
+@pytest.mark.parametrize("region,tol", [(RC_LOOSE, 1.05), (RC_REGION, 1.10)])
+def test_h2_design_is_verified_and_near_kalman(rc, region, tol):
+    pn, sn = _noise(rc.model.n_states)
+    d = design(rc, region, objective="h2", process_noise=pn, sensor_noise=sn)
+    _assert_discrete_ok(rc, d, region)
+    a = d.accuracy
+    assert d.solver["objective"] == "h2"
+    # Kalman is the unconstrained optimum of each mode: never beaten
+    assert np.all(a.cost >= a.kalman * (1 - 1e-7))
+    assert np.all(a.cost <= tol * a.kalman)
+    # the SDP bound is an upper bound of the independently computed cost
+    assert np.all(a.bound >= a.cost * (1 - 1e-6))
+    # and far better than the smallest-gain design for accuracy
+    g = design(rc, region, objective="min_gain", process_noise=pn, sensor_noise=sn)
+    assert g.accuracy.cost.sum() > a.cost.sum() * 1.1
+    assert np.all(np.isnan(g.accuracy.bound))
+
+
+def test_h2_max_aggregate(rc):
+    pn, sn = _noise(rc.model.n_states)
+    s = design(rc, RC_REGION, objective="h2", process_noise=pn, sensor_noise=sn)
+    m = design(rc, RC_REGION, objective="h2", process_noise=pn, sensor_noise=sn,
+               h2_aggregate="max")
+    _assert_discrete_ok(rc, m, RC_REGION)
+    assert m.accuracy.aggregate == "max"
+    assert m.accuracy.bound.max() <= s.accuracy.bound.max() * (1 + BACKOFF_H2) + 1e-9
+    assert np.all(m.accuracy.cost >= m.accuracy.kalman * (1 - 1e-7))
+
+
+def test_h2_needs_noise_and_right_length(rc):
+    n = rc.model.n_states
+    with pytest.raises(DesignError, match="needs design.process_noise"):
+        design(rc, RC_REGION, objective="h2")
+    with pytest.raises(DesignError, match=f"has {n - 1} entries but the model has {n} states"):
+        design(rc, RC_REGION, objective="h2", process_noise=[0.01] * (n - 1), sensor_noise=0.1)
+    with pytest.raises(DesignError, match="sensor_noise must be > 0"):
+        design(rc, RC_REGION, objective="h2", process_noise=[0.01] * n, sensor_noise=0.0)
+    with pytest.raises(DesignError, match="needs method 'discrete'"):
+        design(rc, RC_REGION, method="continuous", objective="h2", process_noise=[0.01] * n,
+               sensor_noise=0.1)
+
+
+def test_h2_spec_fields():
+    from pathlib import Path
+
+    from pydesign.core import pipeline, spec as _spec
+
+    text = (Path(__file__).parent.parent / "examples" / "fuser.toml").read_text()
+    bad = text.replace('objective = "min_gain"', 'objective = "h2"')
+    with pytest.raises(DesignError, match="objective 'h2' needs process_noise and sensor_noise"):
+        _spec.parse(bad)
+    short = bad.replace('objective = "h2"', 'objective = "h2"\nprocess_noise = [0.02, 0.01]\n'
+                        'sensor_noise = 0.3')
+    with pytest.raises(DesignError, match="has 2 entries but the model has 4 states"):
+        pipeline.run(_spec.parse(short), "0" * 64)
+    ok = _spec.parse(bad.replace('objective = "h2"', 'objective = "h2"\nprocess_noise = '
+                                 '[0.02, 0.01, 0.005, 0.001]\nsensor_noise = 0.3'))
+    assert ok.design.objective == "h2" and ok.design.sensor_noise == 0.3

@@ -27,6 +27,36 @@ the margin, in ``w`` they are ``O(1)``. ``P`` is the same matrix in both planes.
 Objective "min_gain": minimise ``mu`` with ``[[mu I, Y_k'], [Y_k, P]] >= 0``,
 i.e. ``L_k' P L_k <= mu`` (smallest gains, least noise); "feasibility": none.
 
+Objective "h2" (accuracy; mixed H2 / LMI-region design in the Chilali &
+Gahinet sense, discrete method only): the error of mode ``k`` held forever
+is ``e+ = F_k e + w - L_k v`` with process noise ``w`` (covariance ``W`` per
+step) and sensor noise ``v`` (variance ``V``); its H2 cost is the trace of
+the steady error covariance, ``trace(W P_k) + V L_k' P_k L_k`` with the
+observability Gramian ``P_k = F_k' P_k F_k + I``. Minimised: the sum (or the
+max) over modes of an upper bound, subject to the region LMIs with the ONE
+common ``P``. Choice of Lyapunov matrices: each mode gets its OWN H2 matrix
+``P_k`` (less conservative than one matrix for region and H2), coupled to
+the common ``P`` through the extended (slack-variable) LMI of de Oliveira,
+Bernussou & Geromel (1999) with the slack equal to ``P``:
+
+    [[P_k - I, F_k' P], [P F_k, 2 P - P_k]] > 0   =>   F_k' P_k F_k - P_k + I < 0
+
+(``2P - P_k <= P P_k^-1 P``), which is linear in ``(P, Y_k = P L_k, P_k)``
+because ``P F_k = P Phi_k - Y_k C``. ``P_k = P`` recovers the one-P design,
+so this is never worse; switched stability stays certified by the common
+region ``P`` alone (the ``P_k`` certify nothing and are not used after the
+solve). The sensor term uses the same slack: ``[[z_k, sqrt(V) Y_k'],
+[sqrt(V) Y_k, 2 P - P_k]] >= 0`` gives ``z_k >= V L_k' P_k L_k``. Near
+``z = 1`` the first LMI is written after the congruence ``[[I, 0], [-I, I]]``
+and division by ``Ts`` in delta-plane variables (``X_k = P G_k``,
+``R_k = (Ts P_k - P)/Ts``): ``[[-(I + X_k + X_k'), (X_k + R_k)'], [X_k + R_k,
+P/Ts - R_k]] >= 0``, whose entries are O(1) instead of O(1/(1 - |z|)). The
+optimum is backed off by ``BACKOFF_H2`` and re-solved as a feasibility
+problem (as for min_gain), then verified like every design; the achieved
+costs are recomputed from ``L`` alone by a discrete Lyapunov solve and
+reported next to the per-mode Kalman predictor (DARE), the unconstrained
+lower bound (``Design.accuracy``).
+
 Every solution is verified from the returned ``P`` and ``L`` only (never
 from the solver status; SCS has reported "optimal" for wrong answers):
 region LMIs by ``eigvalsh``, eigenvalues by ``Region.contains``, ``P >= I``
@@ -47,7 +77,8 @@ from ..errors import DesignError
 from .regions import Region, disk, region_warnings, z_image
 
 METHODS = ("discrete", "continuous")
-OBJECTIVES = ("min_gain", "feasibility")
+OBJECTIVES = ("min_gain", "feasibility", "h2")
+H2_AGGREGATES = ("sum", "max")
 #: relative PBH tolerance: sigma_min([A - lam I; C]) <= OBS_TOL * (|A| + |C|)
 OBS_TOL = 1e-9
 #: P is rescaled so that lambda_min(P) >= 1 + P_EPS (P >= I check has margin 0)
@@ -55,6 +86,8 @@ P_EPS = 1e-9
 #: min_gain: relative back-off of the optimal gain bound before the centring
 #: re-solve (gains grow by about BACKOFF/2, the LMIs get slack)
 BACKOFF = 0.05
+#: h2: relative back-off of the optimal (summed or max) H2 bound
+BACKOFF_H2 = 0.02
 
 
 @dataclass(frozen=True)
@@ -94,6 +127,32 @@ class ContinuousDesign:
 
 
 @dataclass(frozen=True)
+class Accuracy:
+    """H2 accuracy of discrete gains, each mode held forever (independent
+    of how the gains were found).
+
+    W : (n, n) process noise covariance per step [K^2].
+    V : float, sensor noise variance [degC^2].
+    cost : (M,) trace of the steady-state error covariance [K^2] with the
+        design's gains (discrete Lyapunov solve, scipy).
+    kalman : (M,) the same for the per-mode steady-state Kalman predictor
+        (scipy DARE): the lower bound no constrained design can beat (nan
+        if the DARE failed).
+    est_var : (M,) steady error variance of the estimated state [K^2].
+    bound : (M,) the SDP's upper bound on ``cost`` (objective "h2"; else nan).
+    aggregate : "sum" or "max" (how the h2 objective combined the modes).
+    """
+
+    W: np.ndarray
+    V: float
+    cost: np.ndarray
+    kalman: np.ndarray
+    est_var: np.ndarray
+    bound: np.ndarray
+    aggregate: str = "sum"
+
+
+@dataclass(frozen=True)
 class Design:
     """The discrete observer used by the firmware.
 
@@ -111,6 +170,7 @@ class Design:
     continuous : ContinuousDesign or None.
     warnings : tuple of str (region far from the plant time scale, ...).
     solver : dict with solver name, status, solve time [s].
+    accuracy : Accuracy or None (only when noise levels were given).
     """
 
     method: str
@@ -125,6 +185,7 @@ class Design:
     continuous: ContinuousDesign | None
     warnings: tuple = ()
     solver: dict = field(default_factory=dict)
+    accuracy: Accuracy | None = None
 
     @property
     def passed(self) -> bool:
@@ -177,6 +238,7 @@ class LmiSolution:
     solve_time_s: float
     solver_time_s: float
     solver: str
+    bound: np.ndarray | None = None
 
     @property
     def ok(self) -> bool:
@@ -381,7 +443,7 @@ def _run(cp, prob, solver: str, opts: dict):
 
 def solve_region_lmi(drifts: np.ndarray, C: np.ndarray, region: Region, margin: float = 1e-6,
                      objective: str = "min_gain", solver: str = "CLARABEL",
-                     solver_opts: dict | None = None) -> LmiSolution:
+                     solver_opts: dict | None = None, h2: dict | None = None) -> LmiSolution:
     """Solve the common-P region LMI for ``drift_k - L_k C``.
 
     Parameters
@@ -389,9 +451,14 @@ def solve_region_lmi(drifts: np.ndarray, C: np.ndarray, region: Region, margin: 
     drifts : (M, n, n), ``A_k`` [1/s] (continuous) or ``(Phi_k - I)/Ts``
         (delta plane).  C : (p, n).  region : Region in the matching plane
         ("s" or "w").  margin : LMI margin (``<= -margin I``, ``P >= I``).
-    objective : "min_gain" or "feasibility".  solver : cvxpy solver name.
+    objective : "min_gain", "feasibility" or "h2".  solver : cvxpy solver name.
+    h2 : for objective "h2" (delta-plane drifts only): dict with ``Ts`` [s],
+        ``W`` (n, n) and ``V`` (float) noise covariances (any common scale:
+        the argmin does not depend on it) and ``aggregate`` "sum" or "max".
 
     Decision vector ``v = [svec(P), vec(Y_0), ..., vec(Y_{M-1}), mu]``.
+    "h2" appends ``[svec(R_0), ..., svec(R_{M-1}), z_0, ..., z_{M-1}, t]``
+    (module docstring).
     "min_gain" minimises ``mu`` (``[[mu I, Y_k'], [Y_k, P]] >= 0``), then
     backs the bound off by ``BACKOFF`` and re-solves as a feasibility
     problem: the optimum lies on the constraint boundary, where the solver
@@ -401,7 +468,8 @@ def solve_region_lmi(drifts: np.ndarray, C: np.ndarray, region: Region, margin: 
     Returns
     -------
     LmiSolution with ``L`` (M, n, p) in the drift's units (continuous gains,
-    or delta-plane gains ``L_discrete / Ts``). Unverified."""
+    or delta-plane gains ``L_discrete / Ts``) and, for "h2", ``bound`` (M,)
+    the per-mode H2 bounds in the units of ``W``. Unverified."""
     import cvxpy as cp
 
     M, n, _ = drifts.shape
@@ -410,6 +478,11 @@ def solve_region_lmi(drifts: np.ndarray, C: np.ndarray, region: Region, margin: 
     q, r = Pb.shape[0], n * p
     Yb = np.eye(r).reshape(r, n, p)                       # vec basis of one Y_k
     nv = q + M * r + 1
+    if objective == "h2":
+        if h2 is None or p != 1:
+            raise DesignError("objective 'h2' needs noise levels and a single sensor")
+        nv0 = nv
+        nv = nv0 + M * q + M + 1
     v = cp.Variable(nv)
     iP = np.arange(q)
     imu = nv - 1
@@ -435,9 +508,31 @@ def solve_region_lmi(drifts: np.ndarray, C: np.ndarray, region: Region, margin: 
             G = np.zeros((Np, Np)); G[:p, :p] = np.eye(p); cols.append(G.ravel())
             idx = np.concatenate([iP, np.arange(q + k * r, q + (k + 1) * r), [imu]])
             cons.append(_lmi(cp, np.array(cols).T, v[idx], np.zeros((Np, Np))) >> 0)
+    costs = None
+    if objective == "h2":
+        costs, h2cons = _h2_constraints(cp, v, drifts, C, Pb, Yb, q, r, nv0, h2)
+        cons += h2cons
     opts = _solver_opts(solver, solver_opts)
     wall = stime = 0.0
-    if objective == "min_gain":
+    bound = None
+    if objective == "h2":
+        it = nv - 1
+        agg = h2.get("aggregate", "sum")
+        cons += [c <= v[it] for c in costs] if agg == "max" else [sum(costs) <= v[it]]
+        status, w, t = _run(cp, cp.Problem(cp.Minimize(v[it]), cons), solver, opts)
+        wall, stime = wall + w, stime + t
+        vals = None if v.value is None or status not in ("optimal", "optimal_inaccurate") \
+            else np.array(v.value)
+        if vals is not None and np.isfinite(vals[it]):
+            cap = float(vals[it]) * (1.0 + BACKOFF_H2) + 1e-12
+            st2, w, t = _run(cp, cp.Problem(cp.Minimize(0), cons + [v[it] <= cap]), solver, opts)
+            wall, stime = wall + w, stime + t
+            if v.value is not None and st2 in ("optimal", "optimal_inaccurate"):
+                status, vals = st2, np.array(v.value)
+        if vals is not None:
+            bound = np.array([float(c.value) for c in costs]) if all(
+                c.value is not None for c in costs) else None
+    elif objective == "min_gain":
         status, w, t = _run(cp, cp.Problem(cp.Minimize(v[imu]), cons), solver, opts)
         wall, stime = wall + w, stime + t
         vals = None if v.value is None or status not in ("optimal", "optimal_inaccurate") \
@@ -463,7 +558,51 @@ def solve_region_lmi(drifts: np.ndarray, C: np.ndarray, region: Region, margin: 
     Pn = _normalize_P(Pv)
     if Pn is None or not np.all(np.isfinite(L)):
         return LmiSolution(None, None, status + " (P not positive)", wall, stime, solver)
-    return LmiSolution(Pn, L, status, wall, stime, solver)
+    return LmiSolution(Pn, L, status, wall, stime, solver, bound)
+
+
+def _h2_constraints(cp, v, drifts, C, Pb, Yb, q, r, off, h2):
+    """The H2 LMIs of objective "h2" (module docstring) in delta-plane
+    variables. ``v[off + k q : off + (k+1) q]`` is ``svec(R_k)``,
+    ``v[off + M q + k]`` is ``z_k``. Returns ``(costs, constraints)`` with
+    ``costs[k]`` the cvxpy expression of the H2 bound of mode ``k``,
+    ``trace(W P)/Ts + trace(W R_k) + z_k`` (units of ``W``)."""
+    M, n, _ = drifts.shape
+    Ts, W, V = float(h2["Ts"]), np.asarray(h2["W"], float), float(h2["V"])
+    sv = np.sqrt(V)
+    iP = np.arange(q)
+    Z = np.zeros((n, n))
+    # columns shared by every mode: R_k part of the 2n block and the noise block
+    HR = [np.block([[Z, B], [B, -B]]).ravel() for B in Pb]
+    NP = [np.block([[np.zeros((1, 1)), np.zeros((1, n))], [np.zeros((n, 1)), B / Ts]]).ravel()
+          for B in Pb]
+    NY = [np.block([[np.zeros((1, 1)), sv * E.T], [sv * E, Z]]).ravel() for E in Yb]
+    NR = [np.block([[np.zeros((1, 1)), np.zeros((1, n))], [np.zeros((n, 1)), -B]]).ravel()
+          for B in Pb]
+    Nz = np.zeros((n + 1, n + 1)); Nz[0, 0] = 1.0
+    Hconst = np.block([[-np.eye(n), Z], [Z, Z]])
+    wP = np.array([np.trace(W @ B) for B in Pb])
+    cons, costs = [], []
+    for k in range(M):
+        D = drifts[k]
+        HP = []
+        for B in Pb:
+            X = B @ D
+            HP.append(np.block([[-(X + X.T), X.T], [X, B / Ts]]).ravel())
+        HY = []
+        for E in Yb:
+            X = -(E @ C)
+            HY.append(np.block([[-(X + X.T), X.T], [X, Z]]).ravel())
+        iY = np.arange(q + k * r, q + (k + 1) * r)
+        iR = np.arange(off + k * q, off + (k + 1) * q)
+        iz = off + M * q + k
+        co = np.array(HP + HY + HR).T
+        cons.append(_lmi(cp, co, v[np.concatenate([iP, iY, iR])], Hconst) >> 0)
+        co = np.array(NP + NY + NR + [Nz.ravel()]).T
+        cons.append(_lmi(cp, co, v[np.concatenate([iP, iY, iR, [iz]])],
+                         np.zeros((n + 1, n + 1))) >> 0)
+        costs.append(wP @ v[iP] / Ts + wP @ v[iR] + v[iz])
+    return costs, cons
 
 
 def _solve_lyapunov_bisect(sampled: SampledModel, L: np.ndarray, margin: float, solver: str,
@@ -638,14 +777,15 @@ def _diagnose(solve_one, verify_one, names, A, region: Region, plane_note: str,
 
 # ------------------------------------------------------------------ design
 def _place(drifts, C, region_lmi: Region, margin, objective, solver, solver_opts,
-           verify, names, A, region_user: Region, plane_note: str, notes: list):
+           verify, names, A, region_user: Region, plane_note: str, notes: list, h2=None):
     """Solve, verify, retry once without the gain objective, else diagnose.
     ``verify(sol, idx) -> Verification``. Returns ``(sol, ver, n_solves)``."""
     tries = [objective] if objective == "feasibility" else [objective, "feasibility"]
     msgs = []
     wall = 0.0
     for obj in tries:
-        sol = solve_region_lmi(drifts, C, region_lmi, margin, obj, solver, solver_opts)
+        sol = solve_region_lmi(drifts, C, region_lmi, margin, obj, solver, solver_opts,
+                               h2=h2 if obj == "h2" else None)
         wall += sol.solve_time_s
         if not sol.ok:
             msgs.append(f"{obj}: solver {solver} status {sol.status!r}")
@@ -653,9 +793,10 @@ def _place(drifts, C, region_lmi: Region, margin, objective, solver, solver_opts
         ver = verify(sol, list(range(len(names))))
         if ver.passed:
             if obj != objective:
+                worse = "not accuracy-optimal" if objective == "h2" else "larger gains"
                 notes.append(f"{plane_note.strip(' ()')}: the {objective} solution failed "
                              f"verification ({msgs[-1]}); used the feasibility solution "
-                             f"(larger gains)")
+                             f"({worse})")
             return sol, ver, wall
         msgs.append(f"{obj}: solver {solver} status {sol.status!r} but verification failed: "
                     f"{ver.summary()}")
@@ -686,9 +827,70 @@ def _continuous(sampled: SampledModel, region: Region, margin, objective, solver
     return cd, sol, wall
 
 
+def noise_covariances(n: int, process_noise, sensor_noise) -> tuple[np.ndarray, float]:
+    """``(W, V)`` from the spec's noise levels: ``W = diag(process_noise^2)``
+    (n, n) [K^2 per step], ``V = sensor_noise^2`` [degC^2]. Raises
+    DesignError (one line) for a wrong length or a bad value."""
+    if process_noise is None or sensor_noise is None:
+        raise DesignError("objective 'h2' needs design.process_noise (std per step [K] for each "
+                          "model state) and design.sensor_noise (std [degC])")
+    w = np.asarray(process_noise, dtype=float).ravel()
+    if w.size != n:
+        raise DesignError(f"design.process_noise has {w.size} entries but the model has {n} "
+                          f"states (every node, the sensor state and any extra state)")
+    if not (np.all(np.isfinite(w)) and np.all(w >= 0)):
+        raise DesignError("design.process_noise entries must be finite and >= 0")
+    sv = float(sensor_noise)
+    if not (np.isfinite(sv) and sv > 0):
+        raise DesignError(f"design.sensor_noise must be > 0 degC, got {sensor_noise!r}")
+    return np.diag(w ** 2), sv ** 2
+
+
+def error_covariance(F: np.ndarray, L: np.ndarray, W: np.ndarray, V: float) -> np.ndarray:
+    """Steady error covariance ``X = F X F' + W + V L L'`` of
+    ``e+ = F e + w - L v`` (scipy discrete Lyapunov solve). F (n, n),
+    L (n, 1). Returns (n, n) [K^2]; inf-filled if ``F`` is not Schur."""
+    if np.max(np.abs(np.linalg.eigvals(F))) >= 1.0:
+        return np.full(F.shape, np.inf)
+    X = sla.solve_discrete_lyapunov(F, W + V * (L @ L.T))
+    return _sym(X)
+
+
+def kalman_predictor(Phi: np.ndarray, C: np.ndarray, W: np.ndarray, V: float):
+    """Steady-state Kalman one-step predictor of one mode (scipy DARE):
+    ``(L (n, 1), X (n, n))``, ``L = Phi X C' / (C X C' + V)``, ``X`` the
+    predicted error covariance [K^2]. ``(None, None)`` if the DARE fails."""
+    try:
+        X = sla.solve_discrete_are(Phi.T, C.T, W, np.atleast_2d(V))
+    except (np.linalg.LinAlgError, ValueError):
+        return None, None
+    X = _sym(X)
+    L = Phi @ X @ C.T / float((C @ X @ C.T)[0, 0] + V)
+    return L, X
+
+
+def accuracy(sampled: SampledModel, L: np.ndarray, W: np.ndarray, V: float,
+             bound=None, aggregate: str = "sum") -> Accuracy:
+    """H2 accuracy of the discrete gains ``L`` (M, n, 1) against the
+    per-mode Kalman predictors (see Accuracy); computed from ``L`` alone."""
+    mdl = sampled.model
+    C, e = mdl.C, mdl.estimate_index
+    cost, kal, ev = [], [], []
+    for k in range(mdl.n_modes):
+        X = error_covariance(sampled.Phi[k] - L[k] @ C, L[k], W, V)
+        cost.append(float(np.trace(X)))
+        ev.append(float(X[e, e]))
+        _, Xk = kalman_predictor(sampled.Phi[k], C, W, V)
+        kal.append(float(np.trace(Xk)) if Xk is not None else float("nan"))
+    b = np.full(mdl.n_modes, np.nan) if bound is None else np.asarray(bound, float)
+    return Accuracy(W=W, V=float(V), cost=np.array(cost), kalman=np.array(kal),
+                    est_var=np.array(ev), bound=b, aggregate=aggregate)
+
+
 def design(sampled: SampledModel, region: Region, method: str = "discrete",
            objective: str = "min_gain", margin: float = 1e-6, solver: str = "CLARABEL",
-           solver_opts: dict | None = None) -> Design:
+           solver_opts: dict | None = None, process_noise=None, sensor_noise=None,
+           h2_aggregate: str = "sum") -> Design:
     """Design the switched observer gains by LMI pole placement.
 
     Parameters
@@ -700,17 +902,23 @@ def design(sampled: SampledModel, region: Region, method: str = "discrete",
         ``z_image(region, Ts)``; shipped) or "continuous" (paper's LMI in
         the s-plane, gains mapped ``L_d,k = Psi_k L_c,k``, then a common
         discrete Lyapunov ``P`` from a second SDP).
-    objective : "min_gain" (smallest ``max_k L_k' P L_k``) or "feasibility".
+    objective : "min_gain" (smallest ``max_k L_k' P L_k``), "feasibility" or
+        "h2" (smallest summed / max H2 error cost; discrete method only).
     margin : float > 0, LMI margin (``<= -margin I`` with ``P >= I``).
     solver : "CLARABEL" (default) or "SCS" (or any cvxpy SDP solver).
     solver_opts : dict, extra keyword arguments for ``Problem.solve``.
+    process_noise : (n,) std per step [K] of each model state, or None.
+    sensor_noise : float, sensor noise std [degC], or None. Both are needed
+        for "h2"; given with another objective they only fill ``accuracy``.
+    h2_aggregate : "sum" or "max" over modes (objective "h2").
 
     Returns
     -------
     Design with ``L`` (M, n, 1) [1 per step], ``F`` (M, n, n), ``P`` (n, n),
     ``rho < 1``, ``eig`` (M, n) and every check passed. ``continuous`` holds
     the continuous design (None, with a warning, if it failed and
-    ``method="discrete"``).
+    ``method="discrete"``; with "h2" it uses "min_gain"). ``accuracy`` is
+    filled when the noise levels are given.
 
     Raises
     ------
@@ -725,6 +933,14 @@ def design(sampled: SampledModel, region: Region, method: str = "discrete",
         raise DesignError(f"design.margin must be a number > 0, got {margin!r}")
     if region.plane != "s":
         raise DesignError(f"design needs an s-plane region [rad/s], got plane {region.plane!r}")
+    if h2_aggregate not in H2_AGGREGATES:
+        raise DesignError(f"design.h2_aggregate must be one of {H2_AGGREGATES}, got "
+                          f"{h2_aggregate!r}")
+    if objective == "h2" and method != "discrete":
+        raise DesignError("design.objective 'h2' needs method 'discrete'")
+    noise = None
+    if objective == "h2" or (process_noise is not None and sensor_noise is not None):
+        noise = noise_covariances(sampled.model.n_states, process_noise, sensor_noise)
     import cvxpy as cp
 
     if solver not in cp.installed_solvers():
@@ -740,8 +956,9 @@ def design(sampled: SampledModel, region: Region, method: str = "discrete",
 
     cont, csol, cwall = None, None, 0.0
     try:
-        cont, csol, cwall = _continuous(sampled, region, margin, objective, solver, solver_opts,
-                                        warns)
+        cont, csol, cwall = _continuous(sampled, region, margin,
+                                        "min_gain" if objective == "h2" else objective, solver,
+                                        solver_opts, warns)
     except DesignError as e:
         if method == "continuous":
             raise
@@ -754,10 +971,16 @@ def design(sampled: SampledModel, region: Region, method: str = "discrete",
         def verify(sol, idx):
             return verify_discrete(sampled, z_region, sol.P, sol.L * Ts, margin, modes=idx)
 
+        h2 = None
+        if objective == "h2":
+            # normalised by V: the argmin does not depend on a common scale
+            h2 = {"Ts": Ts, "W": noise[0] / noise[1], "V": 1.0, "aggregate": h2_aggregate}
         sol, ver, wall = _place(drifts, C, wreg, margin, objective, solver, solver_opts, verify,
-                                names, mdl.A, region, f" (discrete design, Ts={Ts:g} s)", warns)
+                                names, mdl.A, region, f" (discrete design, Ts={Ts:g} s)", warns,
+                                h2=h2)
         P, L = sol.P, sol.L * Ts
         status = sol.status
+        bound = None if sol.bound is None else sol.bound * noise[1]
     else:
         L = np.array([sampled.Psi[k] @ cont.L[k] for k in range(M)])
         P, sigma, status, wall = _solve_lyapunov_bisect(sampled, L, margin, solver, solver_opts)
@@ -781,9 +1004,14 @@ def design(sampled: SampledModel, region: Region, method: str = "discrete",
     if not ver.passed:  # belt and braces: _place already guarantees this
         raise DesignError(f"design failed verification: {ver.summary()}")
     F = np.array([sampled.Phi[k] - L[k] @ C for k in range(M)])
+    acc = None
+    if noise is not None:
+        acc = accuracy(sampled, L, noise[0], noise[1],
+                       bound if method == "discrete" else None, h2_aggregate)
     return Design(method=method, region=region, z_region=z_region, P=P, L=L, F=F,
                   rho=float(ver.rho), eig=ver.eig, checks=ver.checks, continuous=cont,
                   warnings=tuple(warns),
                   solver={"name": solver, "status": status, "solve_time_s": float(wall),
                           "objective": objective,
-                          "continuous_solve_time_s": float(cwall)})
+                          "continuous_solve_time_s": float(cwall)},
+                  accuracy=acc)

@@ -51,7 +51,8 @@ def run(spec: _spec.Spec, spec_hash: str, spec_name: str = "spec") -> PipelineRe
     region = _regions.region_from_dict(spec.region.model_dump())
     d = spec.design
     des = _design.design(sampled, region, method=d.method, objective=d.objective,
-                         margin=d.margin, solver=d.solver)
+                         margin=d.margin, solver=d.solver, process_noise=d.process_noise,
+                         sensor_noise=d.sensor_noise, h2_aggregate=d.h2_aggregate)
     heater_bits = [h.frac_bits for h in spec.thermal.heaters] if spec.thermal else \
         [s.frac_bits for s in spec.statespace.inputs]
     q = _quantize.quantize(sampled, des, spec.fixed_point, heater_bits)

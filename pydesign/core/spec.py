@@ -234,10 +234,33 @@ RegionSpec = Annotated[Union[Ellipse, Disk, HalfPlane, Intersection], Field(disc
 
 
 class DesignOpts(_Strict):
+    """``[design]``: how the gains are chosen.
+
+    objective "h2" (accuracy) needs ``process_noise`` (std per sampling step
+    [K] of every model state, sensor state and any extra states included;
+    its length is checked against the model at design time) and
+    ``sensor_noise`` (measurement std [degC], > 0); ``h2_aggregate`` sums
+    ("sum") or maximises ("max") the per-mode H2 costs."""
+
     method: Literal["discrete", "continuous"] = "discrete"
-    objective: Literal["min_gain", "feasibility"] = "min_gain"
+    objective: Literal["min_gain", "feasibility", "h2"] = "min_gain"
     margin: float = Field(default=1e-6, gt=0, lt=1)
     solver: Literal["CLARABEL", "SCS"] = "CLARABEL"
+    process_noise: Optional[list[NonNeg]] = Field(default=None, min_length=1, max_length=64)
+    sensor_noise: Optional[Pos] = None
+    h2_aggregate: Literal["sum", "max"] = "sum"
+
+    @model_validator(mode="after")
+    def _h2(self):
+        if self.objective == "h2":
+            missing = [k for k in ("process_noise", "sensor_noise") if getattr(self, k) is None]
+            if missing:
+                raise ValueError(f"objective 'h2' needs {' and '.join(missing)} "
+                                 f"(process noise std per step for each model state [K], "
+                                 f"sensor noise std [degC])")
+            if self.method != "discrete":
+                raise ValueError("objective 'h2' needs method 'discrete'")
+        return self
 
 
 class FixedPoint(_Strict):
