@@ -15,11 +15,11 @@ from pydesign.codegen import emit
 from pydesign.verify.check import HostObserver, load_quantized
 from pydesign.core.fixedpoint import INT32_MAX, INT32_MIN
 from pydesign.core.reference import ERR_MODE, run_fixed
-from test_emit import FUSER_TOML, VARIANTS, emitted, real_result, synthetic_result  # noqa: F401 (fixture)
+from synthetic import FUSER_TOML, VARIANTS, synthetic_result
 
 
 @pytest.fixture(scope="module")
-def hosts(emitted):  # noqa: F811
+def hosts(emitted):
     cache = {}
 
     def get(name):
@@ -30,7 +30,7 @@ def hosts(emitted):  # noqa: F811
 
 
 @pytest.mark.parametrize("variant", sorted(VARIANTS))
-def test_load_quantized_roundtrip(emitted, variant):  # noqa: F811
+def test_load_quantized_roundtrip(emitted, variant):
     q0, q1 = synthetic_result(**VARIANTS[variant]).quantized, load_quantized(emitted(variant))
     for f in ("state_width", "coef_width", "scaling", "f_T", "ambient_runtime", "ambient_const",
               "estimate_index"):
@@ -42,14 +42,14 @@ def test_load_quantized_roundtrip(emitted, variant):  # noqa: F811
 
 @pytest.mark.parametrize("variant,steps", [("phys16", 100_000), ("rand32", 100_000),
                                            ("phys32", 30_000), ("rand16", 30_000)])
-def test_host_equals_reference_bit_for_bit(emitted, variant, steps):  # noqa: F811
+def test_host_equals_reference_bit_for_bit(emitted, variant, steps):
     rep = check.check(emitted(variant), n_random=steps)
     assert rep.ok and rep.mismatches == 0 and rep.first_mismatch is None, rep.verdict
     assert rep.steps == steps and rep.verdict.startswith("PASS")
     assert rep.saturations > 0           # the int32 extremes reach the saturation path
 
 
-def test_run_returns_everything_of_run_fixed(emitted, hosts):  # noqa: F811
+def test_run_returns_everything_of_run_fixed(emitted, hosts):
     q, h = load_quantized(emitted("rand16")), hosts("rand16")
     rng = np.random.default_rng(7)
     N = 500
@@ -86,7 +86,7 @@ def test_init_and_estimate_semantics(hosts):
     assert list(s.x) == [5 << 20] * 3 and s.sat_count == 0
 
 
-def test_build_twice_in_one_process(emitted):  # noqa: F811
+def test_build_twice_in_one_process(emitted):
     a, b = check.build(emitted("phys16")), check.build(emitted("phys16"))
     assert a.__name__ != b.__name__
     sa, sb = a.ffi.new("fuser_state_t *"), b.ffi.new("fuser_state_t *")
@@ -95,7 +95,7 @@ def test_build_twice_in_one_process(emitted):  # noqa: F811
     assert list(sa.x) == list(sb.x)
 
 
-def test_check_detects_a_changed_coefficient(emitted, tmp_path):  # noqa: F811
+def test_check_detects_a_changed_coefficient(emitted, tmp_path):
     bad = tmp_path / "bad"
     shutil.copytree(emitted("phys16"), bad)
     c = (bad / "fuser.c").read_text()
@@ -107,7 +107,7 @@ def test_check_detects_a_changed_coefficient(emitted, tmp_path):  # noqa: F811
     assert rep.verdict.startswith("FAIL")
 
 
-def test_check_strict_flags_reject_bad_code(emitted, tmp_path):  # noqa: F811
+def test_check_strict_flags_reject_bad_code(emitted, tmp_path):
     bad = tmp_path / "bad"
     shutil.copytree(emitted("phys16"), bad)
     with open(bad / "fuser.c", "a") as fh:
@@ -117,7 +117,7 @@ def test_check_strict_flags_reject_bad_code(emitted, tmp_path):  # noqa: F811
     assert "-Werror" in e.value.stderr or "conversion" in e.value.stderr
 
 
-def test_check_replays_given_data(emitted):  # noqa: F811
+def test_check_replays_given_data(emitted):
     N = 300
     data = {"y0": 20 << 16, "modes": np.arange(N) % 2, "u": np.full((N, 1), 500 << 16),
             "y": np.linspace(20 << 16, 180 << 16, N).astype(np.int64)}
@@ -125,7 +125,7 @@ def test_check_replays_given_data(emitted):  # noqa: F811
     assert rep.ok and rep.steps == 1000 + N and rep.trajectories == 6
 
 
-def test_cli_check_from_folder_alone(emitted, tmp_path):  # noqa: F811
+def test_cli_check_from_folder_alone(emitted, tmp_path):
     folder = tmp_path / "moved"
     shutil.copytree(emitted("rand32"), folder)       # only the folder, nothing else
     r = subprocess.run([sys.executable, "-m", "pydesign", "check", str(folder), "--steps", "5000"],

@@ -25,7 +25,7 @@ from pydesign.core import fixedpoint as fx
 from pydesign.verify.check import STRICT_FLAGS, HostObserver, compile_c, load_quantized
 from pydesign.core.reference import run_fixed
 import rel_common as rc
-from test_emit import REPO, VARIANTS, real_result, synthetic_result
+from synthetic import REPO, VARIANTS, real_result, reduced, synthetic_result
 
 NO_CC = target.toolchain_missing()
 NO_EMU = target.emulator_missing()
@@ -400,7 +400,6 @@ def test_float32_pil_bit_exact(built, folder, hosts, cpu):
 
 
 def _edge_designs():
-    from test_emit import reduced
 
     base = synthetic_result(coef_width=16, kind="random")
     q = base.quantized
