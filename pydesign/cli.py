@@ -1,4 +1,4 @@
-"""Command line: ``pydesign generate | simulate | check | demo``.
+"""Command line: ``pydesign generate | simulate | check | demo | init | ...``.
 
 Every user error prints one line ``pydesign: error: ...`` and exits with
 code 2; outputs are written atomically (``atomic.py``)."""
@@ -60,68 +60,33 @@ def _fp_overrides(args) -> dict:
 
 
 def simulate(result, log, backend: str) -> tuple:
-    """Run the observer on a log; returns (estimate [degC] (N,), info)."""
-    import numpy as np  # lazy: an interrupt during start-up stays one line
+    """Run the observer on a log; returns (estimate [degC] (N,), info).
+    The library function is :func:`pydesign.studies.replay.estimate`."""
+    from .studies import replay
 
-    from .studies import data
-    from .core import reference
-
-    q = result.quantized
-    y0 = float(log.y[0])
-    if backend == "float":
-        est, _ = reference.run_float(q, y0, log.mode, log.u, log.y, log.ambient)
-        return est, {}
-    u, y = data.api_inputs(q, log)
-    y0i = int(y[0])
-    if backend == "fixed":
-        tr = reference.run_fixed(q, y0i, log.mode, u, y)
-        return np.ldexp(tr.est.astype(float), -q.f_T), {"sat_count": tr.sat_count}
-    from .verify import check
-    from .codegen import emit
-    import tempfile
-
-    with tempfile.TemporaryDirectory() as tmp:
-        out = Path(tmp) / "obs"
-        emit.write(result, out, allow_uncertified=True)
-        obs = check.HostObserver(out)
-        est, _, sat, _ = obs.run(y0i, log.mode, u, y)
-    return np.ldexp(est.astype(float), -q.f_T), {"sat_count": sat}
+    return replay.estimate(result, log, backend)
 
 
 def _check_modes(result, log):
-    import numpy as np  # lazy: an interrupt during start-up stays one line
+    from .studies import replay
 
-    bad = np.unique(log.mode[log.mode >= result.model.n_modes])
-    if bad.size:
-        raise DesignError(f"{log.name}: mode ids {bad.tolist()} not in the model "
-                          f"(0..{result.model.n_modes - 1}: {', '.join(result.model.mode_names)})")
+    replay.check_log(result, log)
 
 
 def cmd_simulate(args) -> int:
-    import numpy as np  # lazy: an interrupt during start-up stays one line
-
     from . import atomic
-    from .studies import data
     from .core import pipeline
+    from .studies import data, replay
 
     result = pipeline.build(args.config)
     log = data.load_log(args.data, [s.name for s in result.model.inputs], result.model.ambient_value)
-    _check_modes(result, log)
-    est, info = simulate(result, log, args.backend)
-    cols = {"t_s": log.t, "mode": log.mode}
-    for i, s in enumerate(result.model.inputs):
-        cols["u_w" if len(result.model.inputs) == 1 else f"u_{s.name}"] = log.u[:, i]
-    cols["y_sensor_c"] = log.y
-    if log.theta_true is not None:
-        cols["theta_true_c"] = log.theta_true
-    cols["ambient_c"] = log.ambient
-    cols["theta_est_c"] = est
+    rep = replay.run(result, log, args.backend)
     with atomic.atomic_file(args.out) as tmp:
-        data.write_csv(tmp, cols)
-    msg = f"simulated {len(est)} steps ({args.backend}) -> {args.out}"
+        data.write_csv(tmp, replay.columns(result, rep))
+    msg = f"simulated {len(rep.estimate)} steps ({args.backend}) -> {args.out}"
     if log.theta_true is not None:
-        msg += (f"; RMS error vs truth: estimate {np.sqrt(np.mean((est - log.theta_true) ** 2)):.3f} degC, "
-                f"raw sensor {np.sqrt(np.mean((log.y - log.theta_true) ** 2)):.3f} degC")
+        raw = float(((log.y - log.theta_true) ** 2).mean() ** 0.5)
+        msg += f"; RMS error vs truth: estimate {rep.rms_error():.3f} degC, raw sensor {raw:.3f} degC"
     print(msg)
     return 0
 
@@ -142,9 +107,10 @@ def cmd_demo(args) -> int:
     from .codegen import emit
     from .core import pipeline
 
-    root = Path(__file__).resolve().parent.parent
-    cfg = Path(args.config) if args.config else root / "examples" / "fuser.toml"
-    trace = Path(args.data) if args.data else root / "examples" / "data" / "public_set3.csv"
+    from .resources import example
+
+    cfg = Path(args.config) if args.config else example("fuser.toml")
+    trace = Path(args.data) if args.data else example("data/public_set3.csv")
     out = Path(args.out)
     result = pipeline.build(cfg)
     emit.write(result, out, allow_uncertified=False)
@@ -167,40 +133,102 @@ def cmd_demo(args) -> int:
     return 0 if rep.ok else 1
 
 
+def _int_in(lo: int, hi: int):
+    """argparse type: an int in lo..hi (else one line, exit 2)."""
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+        if not lo <= v <= hi:
+            raise argparse.ArgumentTypeError(f"{v} outside {lo}..{hi}")
+        return v
+    parse.__name__ = f"integer {lo}..{hi}"
+    return parse
+
+
+INIT_KINDS = ("thermal", "statespace")
+
+
+def cmd_init(args) -> int:
+    from . import atomic
+    from .resources import templates_dir
+
+    kind = "statespace" if args.statespace else "thermal"
+    out = Path(args.out)
+    if out.exists() and not args.force:
+        raise DesignError(f"{out} exists; choose another name or pass --force")
+    text = (templates_dir() / f"init_{kind}.toml").read_text(encoding="utf-8")
+    with atomic.atomic_file(out) as tmp:
+        Path(tmp).write_text(text, encoding="utf-8")
+    print(f"wrote {out} ({kind} template); next: pydesign generate {out} --out build/obs")
+    return 0
+
+
+def _paper_defaults(args) -> None:
+    """``paper table1`` without --train/--eval: the bundled fuser logs."""
+    from .resources import example_logs
+
+    if args.paper_cmd == "table1":
+        args.train = args.train or [str(p) for p in example_logs("public_train_*.csv")]
+        args.eval = args.eval or [str(p) for p in example_logs("public_set*.csv")]
+
+
+def _cli_paper(args):
+    _paper_defaults(args)
+    return _lazy("studies.paper", "cli_paper")(args)
+
+
 def make_parser() -> argparse.ArgumentParser:
+    from . import __version__
+
     p = _Parser(prog="pydesign", description="Certified fixed-point C99 switching observers "
                 "for multi-mode thermal systems.")
+    p.add_argument("--version", action="version", version=f"pydesign {__version__}",
+                   help="print the version and exit")
     sub = p.add_subparsers(dest="cmd", required=True, parser_class=_Parser)
     g = sub.add_parser("generate", help="design, quantize, certify and emit C")
-    g.add_argument("config")
-    g.add_argument("--out", required=True)
+    g.add_argument("config", help="design file (TOML; pydesign init writes a template)")
+    g.add_argument("--out", required=True, help="output folder (replaced atomically)")
     g.add_argument("--allow-uncertified", action="store_true",
                    help="emit even if the exact certificate fails (marked UNCERTIFIED)")
-    g.add_argument("--coef-bits", type=int)
-    g.add_argument("--state-bits", type=int)
+    g.add_argument("--coef-bits", type=_int_in(4, 32), metavar="4..32",
+                   help="coefficient word length [bits] (overrides [fixed_point] coef_bits)")
+    g.add_argument("--state-bits", type=_int_in(8, 32), metavar="8..32",
+                   help="state word length [bits] (overrides [fixed_point] state_bits)")
     g.add_argument("--backend", choices=("fixed", "float32"), default="fixed",
                    help="fixed: integer C99 (certified); float32: float C99 for MCUs with an FPU")
     g.set_defaults(fn=cmd_generate)
     s = sub.add_parser("simulate", help="run the observer on a log")
-    s.add_argument("config")
-    s.add_argument("--data", required=True)
-    s.add_argument("--backend", choices=("float", "fixed", "c"), default="fixed")
-    s.add_argument("--out", required=True)
+    s.add_argument("config", help="design file (TOML)")
+    s.add_argument("--data", required=True, help="CSV log (columns: examples/data/README.md)")
+    s.add_argument("--backend", choices=("float", "fixed", "c"), default="fixed",
+                   help="float64 unquantized, bit-exact integer model, or the generated C on the host")
+    s.add_argument("--out", required=True, help="output CSV (the log's columns + theta_est_c)")
     s.set_defaults(fn=cmd_simulate)
     c = sub.add_parser("check", help="build generated C and compare with the integer model")
-    c.add_argument("dir")
-    c.add_argument("--steps", type=int, default=100_000)
+    c.add_argument("dir", help="an emitted folder (pydesign generate --out DIR)")
+    c.add_argument("--steps", type=_int_in(0, 100_000_000), default=100_000,
+                   help="random steps to compare (default 100000)")
     c.set_defaults(fn=cmd_check)
     d = sub.add_parser("demo", help="the whole flow on the bundled fuser example")
-    d.add_argument("--config")
-    d.add_argument("--data")
-    d.add_argument("--out", default="build/demo")
-    d.add_argument("--steps", type=int, default=100_000)
+    d.add_argument("--config", help="design file (default: the bundled examples/fuser.toml)")
+    d.add_argument("--data", help="CSV log (default: the bundled examples/data/public_set3.csv)")
+    d.add_argument("--out", default="build/demo", help="output folder (default build/demo)")
+    d.add_argument("--steps", type=_int_in(0, 100_000_000), default=100_000,
+                   help="random steps of the bit-exact check (default 100000)")
     d.set_defaults(fn=cmd_demo)
+    n = sub.add_parser("init", help="write a commented design-file template")
+    kind = n.add_mutually_exclusive_group()
+    kind.add_argument("--thermal", action="store_true", help="lumped thermal RC network (default)")
+    kind.add_argument("--statespace", action="store_true", help="raw per-mode state-space model")
+    n.add_argument("out", help="the design file to write, e.g. my_unit.toml")
+    n.add_argument("--force", action="store_true", help="replace an existing file")
+    n.set_defaults(fn=cmd_init)
     i = sub.add_parser("identify", help="fit the thermal network parameters to logs")
-    i.add_argument("logs", nargs="+")
+    i.add_argument("logs", nargs="+", help="training logs (CSV)")
     i.add_argument("--config", required=True, help="template design file (structure, start values)")
-    i.add_argument("--out", required=True)
+    i.add_argument("--out", required=True, help="the identified design file to write")
     i.add_argument("--nodes", help="number of thermal nodes, or 'auto' (1..4 by validation error)")
     i.add_argument("--no-truth", action="store_true", help="fit from the sensor alone")
     i.add_argument("--fix", nargs="*", default=[], help="parameters to keep at the template value")
@@ -214,18 +242,18 @@ def make_parser() -> argparse.ArgumentParser:
                    help="also check target == host C == Python model on this many random steps")
     t.set_defaults(fn=_lazy("verify.target", "cli_target_report"))
     w = sub.add_parser("sweep", help="quantization / observer-speed sweep: certified, measured, HTML report")
-    w.add_argument("config")
+    w.add_argument("config", help="design file (TOML)")
     w.add_argument("--out", required=True, help="output folder: report.html, results.csv, results.json")
     w.add_argument("--coef-bits", default="8,10,12,14,16,20,24,32", help="list, or range a:b[:step]")
     w.add_argument("--state-bits", default="16,24,32", help="list, or range a:b[:step]")
     w.add_argument("--speeds", default="0.25,0.5,1,1.5,2", help="factors on the configured region's poles")
-    w.add_argument("--realizations", default="shift,delta")
+    w.add_argument("--realizations", default="shift,delta", help="list of shift, delta")
     w.add_argument("--noise", default="0.1,0.5", help="sensor noise std [degC]")
     w.add_argument("--adc-bits", default="10,12", help="ADC bits over the sensor range (0 = no ADC)")
     w.add_argument("--datasets", type=int, default=3, help="simulated data sets per condition")
     w.add_argument("--steps", type=int, default=10_000, help="steps per simulated data set")
     w.add_argument("--mismatch", type=float, default=0.05, help="relative model error of the simulated plant")
-    w.add_argument("--seed", type=int, default=0)
+    w.add_argument("--seed", type=int, default=0, help="master seed (data sets, noise)")
     w.add_argument("--data", nargs="*", default=[], help="CSV logs evaluated at every point")
     w.add_argument("--target-rms", type=float, default=1.0, help="error target [degC] of the recommendation")
     w.add_argument("--settle-band", type=float, default=1.0, help="settling band [degC]")
@@ -240,20 +268,21 @@ def make_parser() -> argparse.ArgumentParser:
     pa = sub.add_parser("paper", help="the paper's experiments: toy problem, Table I on data")
     psub = pa.add_subparsers(dest="paper_cmd", required=True, parser_class=_Parser)
     pt = psub.add_parser("toy", help="section III-A: model-based vs model-free (Figs. 5, 8, 9)")
-    pt.add_argument("--out", required=True)
+    pt.add_argument("--out", required=True, help="output folder: report.html, toy.csv")
     pt.add_argument("--seed", type=int, default=0, help="noise seed")
     p1 = psub.add_parser("table1", help="Table I: multi-mode vs single-model observer on logs")
-    p1.add_argument("--train", nargs="+", required=True, help="identification logs")
-    p1.add_argument("--eval", nargs="+", required=True, help="evaluation logs (scoring only)")
-    p1.add_argument("--out", required=True)
-    p1.add_argument("--config", help="template design file (default examples/fuser.toml)")
+    p1.add_argument("--train", nargs="+", help="identification logs (default: the bundled public_train_*.csv)")
+    p1.add_argument("--eval", nargs="+", help="evaluation logs, scoring only (default: the bundled "
+                    "public_set*.csv)")
+    p1.add_argument("--out", required=True, help="output folder: table1.csv, table1.json, report.html, ...")
+    p1.add_argument("--config", help="template design file (default: the bundled examples/fuser.toml)")
     p1.add_argument("--sensor", choices=("gain", "lag"), default="gain",
                     help="sensor model: lag with fitted DC gain, or the paper's unit-gain lag")
     p1.add_argument("--region", default="default",
                     help="default | template | auto (validation on the training logs) | c,ra,rb")
-    p1.add_argument("--objective", choices=("min_gain", "feasibility"))
+    p1.add_argument("--objective", choices=("min_gain", "feasibility"), help="override the design objective")
     p1.add_argument("--nodes", type=int, help="thermal nodes (default: the template's)")
-    pa.set_defaults(fn=_lazy("studies.paper", "cli_paper"))
+    pa.set_defaults(fn=_cli_paper)
     return p
 
 

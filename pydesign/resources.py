@@ -1,9 +1,11 @@
-"""Where the Jinja2 templates and the C runtime live.
+"""Where the Jinja2 templates, the C runtime and the examples live.
 
-In the repository they are the top-level ``templates/`` and ``c_runtime/``
-folders; an installed wheel carries them as the data packages
-``pydesign._templates`` and ``pydesign._c_runtime`` (``pyproject.toml``
-maps the folders there), so a non-editable install finds them too.
+In the repository they are the top-level ``templates/``, ``c_runtime/``
+and ``examples/`` folders; an installed wheel carries them as the data
+packages ``pydesign._templates``, ``pydesign._c_runtime`` and
+``pydesign._examples`` (``pyproject.toml`` maps the folders there), so a
+non-editable install finds them too. Nothing else in pydesign locates
+files relative to its own source.
 """
 from __future__ import annotations
 
@@ -26,3 +28,20 @@ def templates_dir() -> Path:
 def runtime_dir() -> Path:
     """Folder of the hand-written C runtime (``pd_fixed.h`` ...)."""
     return _locate("_c_runtime", "c_runtime")
+
+
+def examples_dir() -> Path:
+    """Folder of the example design files (``fuser.toml``, ``toy.toml``,
+    ``fuser_identified.toml``) and their logs (``data/*.csv``)."""
+    return _locate("_examples", "examples")
+
+
+def example(name: str) -> Path:
+    """An example file, e.g. ``example("fuser.toml")`` or
+    ``example("data/public_set3.csv")``."""
+    return examples_dir() / name
+
+
+def example_logs(pattern: str) -> list[Path]:
+    """Bundled logs matching a glob, sorted (``"public_set*.csv"``)."""
+    return sorted((examples_dir() / "data").glob(pattern))

@@ -331,14 +331,125 @@ def parse(text: str, source: str = "<spec>") -> Spec:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise DesignError(f"{source}: TOML syntax error: {e}") from None
+    except RecursionError:
+        raise DesignError(f"{source}: TOML nested too deeply (arrays or tables inside each other); "
+                          "a design file needs at most a few levels") from None
+    return validate(raw, source)
+
+
+def validate(raw: dict, source: str = "<spec>") -> Spec:
+    """Validate a parsed design (the TOML's dict); DesignError, one line."""
     try:
-        return Spec.model_validate(raw)
+        spec = Spec.model_validate(raw)
     except ValidationError as e:
-        errs = e.errors()
-        first = errs[0]
-        msg = first["msg"].removeprefix("Value error, ")
-        more = f" (and {len(errs) - 1} more)" if len(errs) > 1 else ""
-        raise DesignError(f"{source}: {_loc(first['loc'])}: {msg}{more}") from None
+        raise DesignError(f"{source}: {describe_errors(e)}") from None
+    except RecursionError:
+        raise DesignError(f"{source}: design nested too deeply") from None
+    units_hint(spec, source)
+    return spec
+
+
+# ------------------------------------------------ error messages (one line)
+def _unwrap(tp):
+    """The _Strict model classes an annotation can hold (through Optional,
+    list, dict, Annotated, Union)."""
+    import typing
+
+    if isinstance(tp, type) and issubclass(tp, BaseModel):
+        return [tp]
+    out = []
+    for a in typing.get_args(tp):
+        out += _unwrap(a)
+    return out
+
+
+def _model_at(loc: tuple):
+    """The model class holding the key at ``loc[-1]``, or None."""
+    models = [Spec]
+    for part in loc[:-1]:
+        if isinstance(part, int) or str(part).startswith(("function-after", "tagged-union")):
+            continue
+        owners = [m for m in models if part in m.model_fields]
+        if owners:
+            models = [c for m in owners for c in _unwrap(m.model_fields[part].annotation)]
+        else:  # a union's tag, e.g. region.ellipse
+            models = [m for m in models if part in typing_literals(m)]
+        if not models:
+            return None
+    return models[0] if len(models) == 1 else None
+
+
+def typing_literals(m) -> tuple:
+    """The values of a model's ``type`` Literal (region kinds), else ()."""
+    import typing
+
+    f = m.model_fields.get("type")
+    return typing.get_args(f.annotation) if f is not None else ()
+
+
+def _ALL_MODELS():
+    return [c for c in list(globals().values()) if isinstance(c, type) and issubclass(c, _Strict)]
+
+
+def describe_errors(e: ValidationError) -> str:
+    """All unknown keys with a did-you-mean, else the first error and the
+    locations of the others: one line."""
+    import difflib
+
+    errs = e.errors()
+    extra = [x for x in errs if x["type"] == "extra_forbidden"]
+    if extra:
+        parts, implied = [], set()
+        for x in extra:
+            key, m = str(x["loc"][-1]), _model_at(x["loc"])
+            keys = list(m.model_fields) if m is not None else \
+                sorted({k for c in _ALL_MODELS() for k in c.model_fields})
+            # A required key missing next to the unknown one is the likely meaning.
+            missing = [str(y["loc"][-1]) for y in errs if y["type"] == "missing"
+                       and y["loc"][:-1] == x["loc"][:-1]]
+            close = difflib.get_close_matches(key, missing, n=1, cutoff=0.3) or \
+                difflib.get_close_matches(key, keys, n=1, cutoff=0.6)
+            parts.append(f"{_loc(x['loc'])}" + (f" (did you mean {close[0]!r}?)" if close else
+                                                 f" (allowed: {', '.join(keys)})" if m is not None else ""))
+            if close:
+                implied.add(_loc(x["loc"][:-1] + (close[0],)))
+        rest = [x for x in errs if x["type"] != "extra_forbidden" and _loc(x["loc"]) not in implied]
+        more = f"; also {_loc(rest[0]['loc'])}: {_msg(rest[0])}" + \
+            (f" (and {len(rest) - 1} more)" if len(rest) > 1 else "") if rest else ""
+        word = "unknown key" if len(extra) == 1 else f"{len(extra)} unknown keys"
+        return f"{word}: {', '.join(parts)}{more}"
+    first = errs[0]
+    more = f" (and {len(errs) - 1} more: {', '.join(_loc(x['loc']) for x in errs[1:4])}" \
+        f"{', ...' if len(errs) > 4 else ''})" if len(errs) > 1 else ""
+    return f"{_loc(first['loc'])}: {_msg(first)}{more}"
+
+
+def _msg(err: dict) -> str:
+    return err["msg"].removeprefix("Value error, ")
+
+
+def units_hint(spec: Spec, source: str = "<spec>") -> None:
+    """Refuse magnitudes that point to a unit slip before they surface as
+    a misleading numerical error: heat capacities given in kJ/K make every
+    node's time constant C/G shorter than the sampling period. Only
+    designs the model would refuse anyway are caught: a node with
+    C/G < Ts/2 puts a pole beyond 2/Ts (``A`` is similar to a symmetric
+    matrix with diagonal -G/C), which ``model.build`` rejects as "Ts too long"."""
+    th = spec.thermal
+    if th is None:
+        return
+    taus = []
+    for m in spec.modes:
+        g = {n: m.loss.get(n, l) for n, l in zip(th.nodes, th.loss)}
+        for c in list(th.couplings) + list(m.couplings):
+            g[c.a] += c.g
+            g[c.b] += c.g
+        taus += [m.C.get(n, c) / g[n] for n, c in zip(th.nodes, th.C) if g[n] > 0]
+    caps = list(th.C) + [c for m in spec.modes for c in m.C.values()]
+    if taus and min(taus) < spec.Ts / 2 and max(caps) < 10.0 and min(taus) * 1000 >= 2 * spec.Ts:
+        raise DesignError(f"{source}: thermal.C: heat capacities of at most {max(caps):g} J/K give node time "
+                          f"constants C/G down to {min(taus):.3g} s, far below Ts = {spec.Ts:g} s: "
+                          "capacities are in J/K (kJ/K values? multiply by 1000)")
 
 
 def load(path: str | Path) -> tuple[Spec, str]:

@@ -65,6 +65,11 @@ def load_log(path: str | Path, input_names=("u_w",), default_ambient: float = 25
         r = int(np.argwhere(~np.isfinite(data))[0, 0]) + 2
         raise DesignError(f"{path}: non-finite value in line {r}")
     col = {h: data[:, i] for i, h in enumerate(head)}
+    back = np.flatnonzero(np.diff(col["t_s"]) <= 0)
+    if back.size:
+        i = int(back[0])
+        raise DesignError(f"{path}: time t_s must increase: {col['t_s'][i + 1]:g} s at line {i + 3} follows "
+                          f"{col['t_s'][i]:g} s ({back.size} such steps); sort or split the log")
     mode = col["mode"]
     if np.any(mode != np.round(mode)) or np.any(mode < 0) or np.any(mode > 255):
         raise DesignError(f"{path}: column 'mode' must hold integer mode ids 0..255")

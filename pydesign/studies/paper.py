@@ -68,8 +68,6 @@ from ..core import spec as _spec
 from ..atomic import atomic_dir
 from ..errors import DesignError
 
-ROOT = Path(__file__).resolve().parents[2]
-
 # --------------------------------------------------------------------------
 # toy problem (section III-A)
 
@@ -669,7 +667,9 @@ def _load(paths, template) -> list:
 
 
 def default_template() -> Path:
-    p = ROOT / "examples" / "fuser.toml"
+    from ..resources import example
+
+    p = example("fuser.toml")
     if not p.is_file():
         raise DesignError("no template: give --config TEMPLATE.toml (examples/fuser.toml not found)")
     return p

@@ -90,7 +90,10 @@ def compile_c(sources, out: Path, include_dirs=(), flags=STRICT_FLAGS, cc=None, 
     raise :class:`CompileError` with the compiler's output on failure."""
     cmd = [cc or compiler(), *flags, *(f"-I{d}" for d in include_dirs)]
     cmd += [str(s) for s in sources] + ([] if link else ["-c"]) + ["-o", str(out)]
-    r = subprocess.run(cmd, capture_output=True, text=True)
+    try:
+        r = subprocess.run(cmd, capture_output=True, text=True)
+    except (FileNotFoundError, PermissionError):
+        raise CompileError(f"no C compiler: {cmd[0]!r} not found; install gcc or clang, or set CC", "") from None
     if r.returncode != 0:
         first = next((ln for ln in r.stderr.splitlines() if "error" in ln), r.stderr.strip()[:200])
         raise CompileError(f"compiling {', '.join(Path(s).name for s in sources)} failed: {first}", r.stderr)
