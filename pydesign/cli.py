@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import shutil
 import sys
 from pathlib import Path
 
@@ -112,6 +113,8 @@ def cmd_demo(args) -> int:
     cfg = Path(args.config) if args.config else example("fuser.toml")
     trace = Path(args.data) if args.data else example("data/public_set3.csv")
     out = Path(args.out)
+    if not shutil.which(check.compiler()):  # before anything is written
+        raise DesignError(f"no C compiler: {check.compiler()!r} not found; install gcc or clang, or set CC")
     result = pipeline.build(cfg)
     emit.write(result, out, allow_uncertified=False)
     for line in _summary(result):

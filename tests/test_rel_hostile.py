@@ -135,6 +135,19 @@ def hostile_cases() -> dict:
                          "unobservable"),
         "infeasible-region": (sub(sub(T, "c = 3.0", "c = 3000.0"), "rb = 5.0", "rb = 0.5"), "infeasible"),
         "uncertified-coarse": (T + "\n[fixed_point]\ncoef_bits = 4\n", "certif"),
+        # issue 13: what used to escape as an internal error or a misleading message
+        "deeply-nested-array": (sub(T, "Ts = 0.02", "Ts = 0.02\nx = " + "[" * 5000 + "]" * 5000),
+                                "TOML nested too deeply"),
+        "deeply-nested-table": (sub(T, "Ts = 0.02", "Ts = 0.02\nx = " + "{ a = " * 3000 + "1" + " }" * 3000),
+                                "TOML nested too deeply"),
+        "typo-key-did-you-mean": (sub(T, "C = [2.5]", "Cap = [2.5]"),
+                                  "unknown key: thermal.Cap (did you mean 'C'?)"),
+        "typos-all-listed": (sub(sub(sub(T, "loss = [1.1]", "los = [1.1]"), "T = 5.0", "T = 5.0\nmaxx = 1.0"),
+                                 "rb = 5.0", "rbb = 5.0"),
+                             "3 unknown keys: thermal.los (did you mean 'loss'?), sensor.maxx (did you mean 'max'?), "
+                             "region.rbb (did you mean 'rb'?)"),
+        "capacity-in-kJ": (sub(FUSER, "C = [67.8, 85.9, 610.0]", "C = [0.0678, 0.0859, 0.610]"),
+                           "capacities are in J/K (kJ/K values? multiply by 1000)"),
     }
     return c
 
@@ -253,3 +266,64 @@ def test_hostile_through_the_console_script(tmp_path, case):
                        capture_output=True, text=True, cwd=tmp_path, env=env, timeout=300)
     assert_one_line(r.returncode, r.stderr, needle)
     assert r.stdout == "" and tree(tmp_path) == before
+
+
+# ------------------------------------------- command-line options and logs
+LOG_HEAD = "t_s,mode,u_w,y_sensor_c,ambient_c"
+
+
+def _log(rows) -> str:
+    return "\n".join([LOG_HEAD] + [",".join(map(str, r)) for r in rows]) + "\n"
+
+
+GOOD_ROWS = [(round(0.02 * i, 2), 0, 100.0, 20.0 + 0.1 * i, 0.0) for i in range(20)]
+OPTION_CASES = {
+    "coef-bits-3": (["generate", "{toy}", "--out", "{out}", "--coef-bits", "3"], "--coef-bits: 3 outside 4..32"),
+    "coef-bits-40": (["generate", "{toy}", "--out", "{out}", "--coef-bits", "40"], "--coef-bits: 40 outside 4..32"),
+    "state-bits-40": (["generate", "{toy}", "--out", "{out}", "--state-bits", "40"], "--state-bits: 40 outside 8..32"),
+    "coef-bits-word": (["generate", "{toy}", "--out", "{out}", "--coef-bits", "many"], "'many' is not an integer"),
+    "time-backwards": (["simulate", "{toy}", "--data", "{log}", "--out", "{out}"],
+                       "time t_s must increase: 0.05 s at line 8 follows 0.1 s (1 such steps)"),
+    "time-constant": (["simulate", "{toy}", "--data", "{log}", "--out", "{out}"], "time t_s must increase"),
+    "heater-1e300": (["simulate", "{toy}", "--data", "{log}", "--out", "{out}"],
+                     "input heat: 2 of 20 samples outside [0, 250] W (first 1e+300 at line 4"),
+    "sensor-2000": (["simulate", "{toy}", "--data", "{log}", "--out", "{out}"],
+                    "sensor: 1 of 20 samples outside [-50, 300] degC (first 2000 at line 11"),
+}
+LOGS = {
+    "time-backwards": GOOD_ROWS[:6] + [(0.05, 0, 100.0, 21.0, 0.0)] + GOOD_ROWS[7:],
+    "time-constant": [(0.0, 0, 1.0, 20.0, 0.0)] * 5,
+    "heater-1e300": GOOD_ROWS[:2] + [(0.04, 0, 1e300, 20.2, 0.0), (0.06, 0, -1.0, 20.3, 0.0)] + GOOD_ROWS[4:],
+    "sensor-2000": GOOD_ROWS[:9] + [(0.18, 0, 100.0, 2000.0, 0.0)] + GOOD_ROWS[10:],
+}
+
+
+@pytest.mark.parametrize("case", sorted(OPTION_CASES))
+def test_hostile_options_and_logs(tmp_path, case):
+    args, needle = OPTION_CASES[case]
+    (tmp_path / "toy.toml").write_text(TOY)
+    (tmp_path / "log.csv").write_text(_log(LOGS.get(case, GOOD_ROWS)))
+    names = {"toy": tmp_path / "toy.toml", "log": tmp_path / "log.csv", "out": tmp_path / "out"}
+    before = tree(tmp_path)
+    code, _, err = run_cli([a.format(**names) for a in args], cwd=tmp_path)
+    assert_one_line(code, err, needle)
+    assert tree(tmp_path) == before, "something was written"
+
+
+@pytest.mark.parametrize("cmd", ["check", "simulate-c", "demo"])
+def test_no_c_compiler(tmp_path, monkeypatch, cmd):
+    (tmp_path / "toy.toml").write_text(TOY)
+    code, _, err = run_cli(["generate", tmp_path / "toy.toml", "--out", tmp_path / "gen"], cwd=tmp_path)
+    assert code == 0, err
+    (tmp_path / "log.csv").write_text(_log(GOOD_ROWS))
+    monkeypatch.setenv("CC", str(tmp_path / "no" / "cc"))
+    args = {"check": ["check", tmp_path / "gen", "--steps", "100"],
+            "simulate-c": ["simulate", tmp_path / "toy.toml", "--data", tmp_path / "log.csv", "--backend", "c",
+                           "--out", tmp_path / "est.csv"],
+            "demo": ["demo", "--config", tmp_path / "toy.toml", "--data", tmp_path / "log.csv",
+                     "--out", tmp_path / "gen", "--steps", "100"]}[cmd]
+    before = tree(tmp_path)
+    code, _, err = run_cli(args, cwd=tmp_path)
+    assert_one_line(code, err, "no C compiler")
+    assert "install gcc or clang, or set CC" in err
+    assert tree(tmp_path) == before, "something was written"
