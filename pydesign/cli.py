@@ -42,6 +42,7 @@ def cmd_generate(args) -> int:
     from .codegen import emit
     from .core import pipeline
 
+    _notice_slow_bounds(args.config)
     result = pipeline.build(args.config, **_fp_overrides(args))
     emit.write(result, Path(args.out), allow_uncertified=args.allow_uncertified,
                backend=getattr(args, "backend", "fixed"))
@@ -49,6 +50,17 @@ def cmd_generate(args) -> int:
         print(line)
     print(f"wrote      : {args.out}/{result.prefix}.h, {result.prefix}.c, design.json")
     return 0
+
+
+def _notice_slow_bounds(config) -> None:
+    """Say up front that the polytope bound of a switched observer takes
+    minutes (stdout: stderr stays the one error line)."""
+    from .core import spec
+
+    sp, _ = spec.load(config)
+    if sp.fixed_point.state_bound == "polytope" and len(sp.modes) > 1:
+        print('bounds     : state_bound = "polytope": proving the switched state bounds takes minutes '
+              '("ellipsoid": seconds)', flush=True)
 
 
 def _fp_overrides(args) -> dict:

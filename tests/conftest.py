@@ -11,8 +11,8 @@ in ``test_api.py`` checks it):
   target), ``rel_common.py`` (tool probes, C drivers, worst-case inputs of
   the reliability tier), ``corpus.py`` (the seeded random design files).
 
-Tiers: ``pytest -m "not slow"`` is the quick loop (a few minutes on 2
-cores); ``make test`` runs everything. A module is slow when it needs
+Tiers: ``pytest -m "not slow"`` (``make test-quick``) is the quick loop;
+``make test`` runs everything. A module is slow when it needs
 long solver runs (polytope bounds, sweeps), fuzzing, sanitizer builds,
 emulation or a wheel / CMake build; the list is kept here, in one place,
 so test modules need no marker boilerplate (a module may also mark a
