@@ -209,7 +209,7 @@ def test_cli_table1_errors(tmp_path):
     r = _run("paper", "table1", "--train", *TRAIN, "--eval", EVAL2[0], "--out", out,
              "--region", "0.5,-1,1")
     assert r.returncode == 2 and "--region.ra" in r.stderr and len(r.stderr.splitlines()) == 1
-    r = _run("paper", "table1", "--eval", EVAL2[0], "--out", out)
+    r = _run("paper", "table1", "--train", "--eval", EVAL2[0], "--out", out)  # no --train: the bundled logs
     assert r.returncode == 2
     assert not out.exists()
     (tmp_path / "mine").mkdir()
