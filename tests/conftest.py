@@ -38,11 +38,22 @@ SLOW_MODULES = frozenset({
     "test_cmake",            # CMake parent projects (host + arm-none-eabi)
 })
 
+# Single long tests of otherwise quick modules (measured 2026-12-16, 2 cores
+# shared, load ~5: 40-100 s each).
+SLOW_TESTS = frozenset({
+    "test_paper.py::test_cli_table1_errors",
+    "test_paper.py::test_cli_toy",
+    "test_paper.py::test_table1_ratios_come_from_the_generated_c",
+    "test_pipeline.py::test_float_observer_unbiased_fuser_and_zoh_of_ode_is_biased",
+    "test_identify.py::test_auto_picks_two_nodes",
+})
+
 
 def pytest_collection_modifyitems(config, items):
     slow = pytest.mark.slow
     for item in items:
-        if Path(str(item.fspath)).stem in SLOW_MODULES:
+        path = Path(str(item.fspath))
+        if path.stem in SLOW_MODULES or f"{path.name}::{item.originalname}" in SLOW_TESTS:
             item.add_marker(slow)
 
 
