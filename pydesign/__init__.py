@@ -418,6 +418,10 @@ def simulate(result, log, backend: str = "fixed"):
 
 
 # --------------------------------------------------------------- studies
+# fit(logs, template, ...) -> fitted design: added here by the fitting work
+# (pydesign.studies.fit), with a numpydoc docstring and an entry in __all__.
+
+
 def sweep(source, grid=None, *, data=(), workers: int | None = 1, progress: bool = False,
           verify: bool = True, out=None, **grid_options):
     """Quantization / observer-speed sweep (``pydesign sweep``).
