@@ -158,56 +158,99 @@ class _Scaled:
         return np.einsum("kj,mji->mki", C, self.F)
 
 
-def _vertices(C, h):
-    """Vertices of ``{z : C z <= h}`` (the origin inside) and, per vertex, the
-    n rows that define it (triangulated)."""
-    from scipy.spatial import HalfspaceIntersection
+class _Hull:
+    """The vertices of ``T = {z : C z <= h}`` (the origin inside), each with
+    the n rows that define it and its n neighbours along T's edges: the
+    facets of the hull of the dual points ``c_j / h_j`` (qhull,
+    triangulated: a vertex on more than n rows appears once per simplex).
 
-    hs = HalfspaceIntersection(np.column_stack([C, -h]), np.zeros(C.shape[1]), qhull_options="Qt")
-    return hs.intersections, np.asarray(hs.dual_facets, dtype=int)
+    V (F, n) vertices; act (F, n) their rows; nbr (F, n): ``nbr[f, i]``
+    is the vertex reached from f by leaving row ``act[f, i]``; first (K,)
+    a vertex on row j (-1 if the row is redundant)."""
+
+    def __init__(self, C, h):
+        from scipy.spatial import ConvexHull
+
+        hull = ConvexHull(C / h[:, None], qhull_options="Qt")
+        eq = hull.equations
+        self.V = eq[:, :-1] / -eq[:, -1:]
+        self.act = np.asarray(hull.simplices, dtype=int)
+        self.nbr = np.asarray(hull.neighbors, dtype=int)
+        if not (np.all(np.isfinite(self.V)) and np.all(self.nbr >= 0)):
+            raise ArithmeticError("the template polytope is not bounded")
+        self.first = np.full(len(C), -1)
+        f = np.repeat(np.arange(len(self.act)), C.shape[1])
+        self.first[self.act.ravel()[::-1]] = f[::-1]
+
+    def start(self, D: np.ndarray) -> np.ndarray:
+        """A maximising vertex (K,) of each direction of D (K, n), by brute force."""
+        return np.argmax(D @ self.V.T, axis=1) if len(D) else np.zeros(0, int)
+
+    def row_starts(self, C: np.ndarray) -> np.ndarray:
+        """Per row of the template a vertex on it (a maximiser of the row)."""
+        f = self.first.copy()
+        miss = f < 0
+        f[miss] = self.start(C[miss])
+        return f
 
 
-def _policy(C, V, act, D, R: int = 40, chunk: int = 1500):
-    """Dual certificates for ``max_{z in T} d' z`` for every direction of D
-    (M, K, n): ``lam >= 0`` (M, K, n) on the rows ``cols`` (M, K, n) that
-    define a maximising vertex (the first of its triangulated copies whose
-    cone holds d), and the maxima (M, K). ``missing`` (M, K) marks rows
-    without one (degenerate vertices: solved by LP)."""
-    M, K, n = D.shape
-    cols, lam = np.zeros((M, K, n), int), np.zeros((M, K, n))
-    done, vmax = np.zeros((M, K), bool), np.zeros((M, K))
-    R = min(R, len(V))
-    for m in range(M):
-        for s0 in range(0, K, chunk):
-            Dm = D[m, s0:s0 + chunk]
-            vals = Dm @ V.T
-            vm = vals.max(axis=1)
-            vmax[m, s0:s0 + chunk] = vm
-            tol = 1e-9 * max(1.0, float(np.abs(vm).max()))
-            first = np.argmax(vals, axis=1)
-            top = None
-            for r in range(R):
-                todo = ~done[m, s0:s0 + chunk]
-                if not todo.any():
-                    break
-                if r == 1:   # the other near-maximal copies, best first
-                    top = np.argpartition(-vals, R - 1, axis=1)[:, :R]
-                    top = np.take_along_axis(top, np.argsort(-np.take_along_axis(vals, top, axis=1), axis=1), axis=1)
-                cand = first if r == 0 else top[:, r]
-                sel = todo & (vals[np.arange(len(Dm)), cand] >= vm - tol)
-                if not sel.any():
-                    continue
-                A = C[act[cand[sel]]]
-                with np.errstate(all="ignore"):
-                    try:
-                        l = np.linalg.solve(np.swapaxes(A, -1, -2), Dm[sel][..., None])[..., 0]
-                    except np.linalg.LinAlgError:
-                        l = np.stack([np.linalg.lstsq(a.T, d, rcond=None)[0] for a, d in zip(A, Dm[sel])])
-                ok = np.all(np.isfinite(l), axis=1) & np.all(l >= -1e-12, axis=1)
-                ok &= np.abs(np.einsum("tl,tli->ti", np.nan_to_num(l), A) - Dm[sel]).max(axis=1) <= 1e-9
-                idx = s0 + np.nonzero(sel)[0][ok]
-                cols[m, idx], lam[m, idx], done[m, idx] = act[cand[sel]][ok], np.maximum(l[ok], 0), True
-    return cols, lam, ~done, vmax
+def _solve_t(A, D):
+    """``l`` with ``A' l = d`` for the stacked (K, n, n) A and (K, n) D
+    (NaN where A is singular)."""
+    with np.errstate(all="ignore"):
+        try:
+            return np.linalg.solve(np.swapaxes(A, -1, -2), D[..., None])[..., 0]
+        except np.linalg.LinAlgError:
+            out = np.full(D.shape, np.nan)
+            for t, (a, d) in enumerate(zip(A, D)):
+                try:
+                    out[t] = np.linalg.solve(a.T, d)
+                except np.linalg.LinAlgError:
+                    pass
+            return out
+
+
+def _walk(C, hull: _Hull, D, f0, max_pivots: int = 400):
+    """Dual certificates for ``max_{z in T} d' z`` for the rows of D (K, n):
+    the simplex method on T's vertex graph, from the vertices f0 (K,).
+    At a vertex, ``d = C[act]' l``; ``l >= 0`` proves it maximal, else the
+    walk leaves the row of the most negative multiplier (the edge along
+    which ``d' z`` grows). Returns ``(cols (K, n), lam (K, n) >= 0, f (K,),
+    ok (K,))``; ``ok`` False: no certificate within ``max_pivots`` (a
+    degenerate cycle) or a singular vertex."""
+    K, n = D.shape
+    f = np.array(f0, dtype=int)
+    lam, ok = np.zeros((K, n)), np.zeros(K, bool)
+    todo = np.arange(K)
+    for _ in range(max_pivots):
+        if not len(todo):
+            break
+        l = _solve_t(C[hull.act[f[todo]]], D[todo])
+        fin = np.all(np.isfinite(l), axis=1)
+        l = np.where(fin[:, None], l, 0.0)
+        i = np.argmin(l, axis=1)
+        lmin = l[np.arange(len(todo)), i]
+        neg = fin & (lmin < -1e-12 * np.maximum(np.abs(l).max(axis=1), 1e-300))
+        done = fin & ~neg
+        lam[todo[done]], ok[todo[done]] = np.maximum(l[done], 0.0), True
+        todo, i = todo[neg], i[neg]
+        f[todo] = hull.nbr[f[todo], i]
+    cols = hull.act[f]
+    res = np.abs(np.einsum("kl,kli->ki", lam, C[cols]) - D).max(axis=1)
+    ok &= res <= 1e-9 * np.maximum(np.abs(D).max(axis=1), 1e-300)
+    return cols, lam, f, ok
+
+
+def _certificates(C, h, hull: _Hull, D, f0):
+    """:func:`_walk`, with an LP for the rows it leaves without a
+    certificate. Returns ``(cols, lam, f)``; ArithmeticError if an LP fails."""
+    cols, lam, f, ok = _walk(C, hull, D, f0)
+    for j in np.nonzero(~ok)[0]:
+        got = _lp_certificate(C, h, D[j], C.shape[1])
+        if got is None:
+            raise ArithmeticError("no dual certificate for a template row")
+        cols[j], lam[j] = got
+    return cols, lam, f
 
 
 def _lp_certificate(C, h, d, n):
@@ -222,18 +265,53 @@ def _lp_certificate(C, h, d, n):
     return idx, np.maximum(r.x[idx], 0)
 
 
-def _fill_missing(C, h, D, cols, lam, missing) -> bool:
-    for m, j in zip(*np.nonzero(missing)):
-        got = _lp_certificate(C, h, D[m, j], C.shape[1])
-        if got is None:
-            return False
-        cols[m, j], lam[m, j] = got
-    return True
+def _images_certificates(sys_, C, h, hull: _Hull, D):
+    """Certificates (M, K, n) for the rows ``F_k' c_j`` of D (M, K, n),
+    each walk starting on row j."""
+    M, K, n = D.shape
+    cols, lam, _ = _certificates(C, h, hull, D.reshape(-1, n), np.tile(hull.row_starts(C), M))
+    return cols.reshape(M, K, n), lam.reshape(M, K, n)
 
 
-def _least_fixpoint(b, cols, lam, h0, delta):
-    """Least ``h >= h0`` with ``h >= b_k + delta + Lam_k h`` for every mode
-    (an LP: the sum of h is minimal at the least fixpoint); None if none."""
+def _least_fixpoint(b, cols, lam, h0, delta, max_iter: int = 200):
+    """Least ``h >= h0`` with ``h >= b_k + delta + Lam_k h`` for every mode,
+    by Howard's policy iteration on the max (per policy, a choice of
+    ``h0`` or one mode per row, one sparse linear solve; the values grow to
+    the least fixpoint when every policy's ``Lam`` is a contraction). Falls
+    back to the LP (:func:`_least_fixpoint_lp`) if they do not; None if
+    there is none."""
+    from scipy import sparse
+    from scipy.sparse.linalg import spsolve
+
+    M, K, n = lam.shape
+    ar = np.arange(K)
+    rows = np.repeat(ar, n)
+    L = [sparse.csr_matrix((lam[k].ravel(), (rows, cols[k].ravel())), shape=(K, K)) for k in range(M)]
+    bb = b + delta
+    sig, h = np.zeros(K, int), np.array(h0, float)
+    for _ in range(max_iter):
+        cand = np.vstack([h0[None]] + [bb[k] + L[k] @ h for k in range(M)])      # (M + 1, K)
+        new = np.argmax(cand, axis=0)
+        better = cand[new, ar] > cand[sig, ar] + 1e-12 * np.abs(cand[sig, ar])
+        if not better.any():
+            return h
+        sig = np.where(better, new, sig)
+        sel = np.nonzero(sig > 0)[0]
+        m = sig[sel] - 1
+        A = sparse.eye(K, format="csr") - sparse.csr_matrix(
+            (lam[m, sel].ravel(), (np.repeat(sel, n), cols[m, sel].ravel())), shape=(K, K))
+        rhs = np.where(sig > 0, bb[np.maximum(sig - 1, 0), ar], h0)
+        with np.errstate(all="ignore"):
+            hn = spsolve(A.tocsc(), rhs)
+        if not (np.all(np.isfinite(hn)) and np.all(hn >= h - 1e-9 * np.abs(h))):
+            break          # a policy that is not a contraction: the LP decides
+        h = hn
+    return _least_fixpoint_lp(b, cols, lam, h0, delta)
+
+
+def _least_fixpoint_lp(b, cols, lam, h0, delta):
+    """The least fixpoint of :func:`_least_fixpoint` as an LP (the sum of h
+    is minimal at the least fixpoint); None if none."""
     from scipy import sparse
     from scipy.optimize import linprog
 
@@ -246,24 +324,24 @@ def _least_fixpoint(b, cols, lam, h0, delta):
     return r.x if r.status == 0 and np.all(np.isfinite(r.x)) else None
 
 
-def _policy_iteration(sys_, C, h, max_iter: int, delta: float, watch):
+def _policy_iteration(sys_, C, h, max_iter: int, delta: float, box_rows):
     """Policy iteration from ``h`` (K,); returns the smallest invariant ``h``
-    found (or None). Stops when the rows ``watch`` (the box) settle."""
+    found (or None). Stops when the rows of the box settle."""
     h0 = np.max(C @ sys_.z0.T, axis=1)
     b, D = sys_.b(C), sys_.images(C)
+    watch = box_rows.ravel()
     best = None
     for _ in range(max_iter):
-        V, act = _vertices(C, h)
-        cols, lam, missing, vmax = _policy(C, V, act, D)
-        invariant = bool(np.all(np.max(b + vmax, axis=0) <= h)) and bool(np.all(h >= h0))
+        hull = _Hull(C, h)
+        cols, lam = _images_certificates(sys_, C, h, hull, D)
+        up = b + _dual_value(C, h, _box(h, box_rows), D, cols, lam)
+        invariant = bool(np.all(np.max(up, axis=0) <= h)) and bool(np.all(h >= h0))
         if invariant:
             prev = best
             best = h.copy() if best is None else np.minimum(best, h)
             # converged when the box rows (the bounds) stop moving
             if prev is not None and np.all(best[watch] >= prev[watch] * (1 - 1e-6)):
                 break
-        if not _fill_missing(C, h, D, cols, lam, missing):
-            break
         hn = _least_fixpoint(b, cols, lam, h0, delta)
         if hn is None or not np.all(hn > 0):
             break
@@ -275,16 +353,19 @@ def verify(sys_: _Scaled, C: np.ndarray, h: np.ndarray, box_rows: np.ndarray) ->
     """Independent check that ``T = {z : C z <= h}`` holds the start and is
     invariant. Returns the smallest slack ``h - (b + lam' h + |r|' box)``
     over rows and modes (must be > 0), None if the check cannot be made.
-    ``box_rows`` (2, n): the rows of ``+e_i`` and ``-e_i`` (the box of T)."""
+    ``box_rows`` (2, n): the rows of ``+e_i`` and ``-e_i`` (the box of T).
+    The multipliers are found afresh (:func:`_walk` on T's own vertices, LP
+    where it finds none); whatever finds them, the inequality is what proves
+    invariance, evaluated here."""
     if not np.all(C @ sys_.z0.T <= h[:, None]):
         return None
     try:
-        V, act = _vertices(C, h)
-    except Exception:          # qhull: no valid polytope, nothing proven
+        hull = _Hull(C, h)
+        D = sys_.images(C)
+        cols, lam = _images_certificates(sys_, C, h, hull, D)
+    except Exception:          # qhull / LP: no valid polytope, nothing proven
         return None
-    D = sys_.images(C)
-    cols, lam, missing, _ = _policy(C, V, act, D)
-    if not _fill_missing(C, h, D, cols, lam, missing):
+    if not np.all(lam >= 0):
         return None
     up = sys_.b(C) + _dual_value(C, h, _box(h, box_rows), D, cols, lam)
     return float(np.min(h[None, :] - up))
@@ -303,51 +384,35 @@ def _dual_value(C, h, box, D, cols, lam):
     return np.einsum("...l,...l->...", lam, h[cols]) + np.abs(res) @ box
 
 
-def _support_T(C, h, box, V, act, D, work: set):
+def _support_T(C, h, box, hull: _Hull, D, f0):
     """Certified upper bounds (K,) of ``max_{z in T} d' z`` for the rows of D
-    (K, n). Dual multipliers come from a maximising vertex, looked for first
-    among the vertices ``work`` (indices into V; a lookahead's costates use a
-    few dozen of the tens of thousands), then among all (which adds the new
-    maximisers to ``work``), then by LP. The bound itself is
-    :func:`_dual_value` (no trust in qhull's vertices)."""
-    sub = np.fromiter(sorted(work), int, len(work)) if work else np.zeros(0, int)
-    if len(sub):
-        cols, lam, missing, _ = _policy(C, V[sub], act[sub], D[None])
-        cols, lam, miss = cols[0], lam[0], missing[0]
-    else:
-        cols, lam = np.zeros(D.shape, int), np.zeros(D.shape)
-        miss = np.ones(len(D), bool)
-    if miss.any():
-        Dm = D[miss]
-        vals = Dm @ V.T
-        vm = vals.max(axis=1)
-        tol = 1e-9 * max(1.0, float(np.abs(vm).max()))
-        work.update(np.nonzero(vals >= vm[:, None] - tol)[1].tolist())
-        c2, l2, m2, _ = _policy(C, V, act, Dm[None])
-        if not _fill_missing(C, h, Dm[None], c2, l2, m2):
-            raise ArithmeticError("no dual certificate for a lookahead costate")
-        cols[miss], lam[miss] = c2[0], l2[0]
-    return _dual_value(C, h, box, D, cols, lam)
+    (K, n), and the maximising vertices (K,): walks from the vertices f0
+    (:func:`_certificates`); the bound itself is :func:`_dual_value` (no
+    trust in qhull's vertices)."""
+    cols, lam, f = _certificates(C, h, hull, D, f0)
+    return _dual_value(C, h, box, D, cols, lam), f
 
 
-def _policy_witnesses(sys_: _Scaled, V, N: int) -> np.ndarray:
+def _policy_witnesses(sys_: _Scaled, C, h, box_rows, hull: _Hull, N: int) -> np.ndarray:
     """``max |x_i|`` [degC] (n,) that real sequences reach: backward from
     ``+-x_i``, each step the mode whose image T bounds worst
-    (``max_w c' G_k w + max_V (F_k' c)' z``), inputs at the maximising
+    (``max_w c' G_k w + max_T (F_k' c)' z``), inputs at the maximising
     corner, best start; N steps."""
-    n, rows = sys_.n, np.arange(2 * sys_.n)
+    n, M, rows = sys_.n, sys_.M, np.arange(2 * sys_.n)
     c, val = np.vstack([np.diag(sys_.s), -np.diag(sys_.s)]), np.zeros(2 * n)
+    box, f = _box(h, box_rows), hull.start(c)
     for _ in range(N):
         Dm, bm = sys_.images(c), sys_.b(c)
-        k = np.argmax(bm + np.max(Dm @ V.T, axis=2), axis=0)
+        u, fm = _support_T(C, h, box, hull, Dm.reshape(-1, n), np.tile(f, M))
+        k = np.argmax(bm + u.reshape(M, -1), axis=0)
         val += bm[k, rows]
-        c = Dm[k, rows]
+        c, f = Dm[k, rows], fm.reshape(M, -1)[k, rows]
     val += np.max(c @ sys_.z0.T, axis=1)
     return np.maximum(val[:n], val[n:])
 
 
 def lookahead(sys_: _Scaled, C, h, box_rows, c0, expansions: int = 100000, batch: int = 1000,
-              stop_at: float = -np.inf, vertices=None) -> float:
+              stop_at: float = -np.inf, hull: _Hull | None = None) -> float:
     """A guaranteed ``max c0' z`` over every reachable state, at most the
     support of the verified invariant T and usually tighter.
 
@@ -355,19 +420,20 @@ def lookahead(sys_: _Scaled, C, h, box_rows, c0, expansions: int = 100000, batch
     j modes, with ``x_{t-j}`` in T (T holds the start and is invariant). Over
     the tree of backward mode sequences (costates ``c' = F_k' c``, value so
     far ``A += max_w c' G_k w``), a node bounds all sequences through it by
-    ``A + max_T c`` (certified, :func:`_support_T`) and, for the states of
-    exactly that length, by ``A + max_start c``. Best-first: the ``batch``
-    leaves with the largest bound are expanded into their M children, until
-    ``expansions`` nodes are expanded or the bound is <= ``stop_at``. Returns
-    the max over the leaves' bounds and every node's start value.
+    ``A + max_T c`` (certified, :func:`_support_T`; the walk for a child
+    starts at its parent's maximiser) and, for the states of exactly that
+    length, by ``A + max_start c``. Best-first: the ``batch`` leaves with
+    the largest bound are expanded into their M children, until
+    ``expansions`` nodes are expanded or the bound is <= ``stop_at``.
+    Returns the max over the leaves' bounds and every node's start value.
 
     c0 : (n,) direction in z coordinates; the result is in the units of
-    ``c0' z`` (degC for ``c0 = +-s_i e_i``); vertices : ``_vertices(C, h)``
-    if already computed."""
-    V, act = _vertices(C, h) if vertices is None else vertices
-    box, n, work = _box(h, box_rows), len(c0), set()
+    ``c0' z`` (degC for ``c0 = +-s_i e_i``); hull : ``_Hull(C, h)`` if
+    already computed."""
+    hull = _Hull(C, h) if hull is None else hull
+    box, n, M = _box(h, box_rows), len(c0), sys_.M
     A, Cs = np.zeros(1), np.asarray(c0, float)[None]
-    U = _support_T(C, h, box, V, act, Cs, work)
+    U, fs = _support_T(C, h, box, hull, Cs, hull.start(Cs))
     start, done = float(np.max(Cs @ sys_.z0.T)), 0
     while done < expansions and U.max() > stop_at:
         k = min(batch, len(U))
@@ -376,9 +442,11 @@ def lookahead(sys_: _Scaled, C, h, box_rows, c0, expansions: int = 100000, batch
         rest[top] = False
         A2 = (A[top][None, :] + sys_.b(Cs[top])).ravel()      # (M * k,) mode-major
         C2 = sys_.images(Cs[top]).reshape(-1, n)
-        U2 = A2 + _support_T(C, h, box, V, act, C2, work)
+        u2, f2 = _support_T(C, h, box, hull, C2, np.tile(fs[top], M))
+        U2 = A2 + u2
         start = max(start, float(np.max(A2 + np.max(C2 @ sys_.z0.T, axis=1))))
         A, Cs, U = np.concatenate([A[rest], A2]), np.vstack([Cs[rest], C2]), np.concatenate([U[rest], U2])
+        fs = np.concatenate([fs[rest], f2])
         done += k
     return max(float(U.max()), start)
 
@@ -436,14 +504,14 @@ def polytope_bound(F, G, lo, hi, y_lo: float, y_hi: float, X_prior: np.ndarray,
         C = _unit_rows(np.vstack([axes, hull, orbit(axes, sig[:2 * n])]))
         h = np.max(C @ Z.T, axis=1)
         h = h * (1 + 1e-3 * rng.random(len(h)))       # generic: no degenerate start vertices
-        h = _policy_iteration(sys_, C, h, max_iter, 1e-6, box_rows.ravel())
+        h = _policy_iteration(sys_, C, h, max_iter, 1e-6, box_rows)
         if h is None:
             return None
         margin = verify(sys_, C, h, box_rows)
         if margin is None or not margin > 0:
             return None
-        vertices = _vertices(C, h)
-        reached = np.maximum(reached, _policy_witnesses(sys_, vertices[0], N))
+        hull = _Hull(C, h)
+        reached = np.maximum(reached, _policy_witnesses(sys_, C, h, box_rows, hull, N))
         box = _box(h, box_rows) * s
         bound = np.empty(n)
         for i in range(n):
@@ -452,8 +520,7 @@ def polytope_bound(F, G, lo, hi, y_lo: float, y_hi: float, X_prior: np.ndarray,
             for _, sgn in sorted([(h[box_rows[0, i]], 1), (h[box_rows[1, i]], -1)], reverse=True):
                 c0 = np.zeros(n)
                 c0[i] = sgn * s[i]                 # +-x_i in z coordinates: values in degC
-                got = max(got, lookahead(sys_, C, h, box_rows, c0, expansions, stop_at=got,
-                                         vertices=vertices))
+                got = max(got, lookahead(sys_, C, h, box_rows, c0, expansions, stop_at=got, hull=hull))
             bound[i] = got
     except Exception:          # qhull precision / LP trouble: no polytope, the caller keeps its bound
         return None
