@@ -38,6 +38,8 @@ Work is done in coordinates ``z = x / s`` with powers of two ``s`` (exact).
 """
 from __future__ import annotations
 
+import sys
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -181,6 +183,8 @@ class _Hull:
         self.first = np.full(len(C), -1)
         f = np.repeat(np.arange(len(self.act)), C.shape[1])
         self.first[self.act.ravel()[::-1]] = f[::-1]
+        # per vertex inv(C[act]') once: a multiplier is then one product
+        self.inv_t = _inv_t(C[self.act])
 
     def start(self, D: np.ndarray) -> np.ndarray:
         """A maximising vertex (K,) of each direction of D (K, n), by brute force."""
@@ -190,21 +194,23 @@ class _Hull:
         """Per row of the template a vertex on it (a maximiser of the row)."""
         f = self.first.copy()
         miss = f < 0
-        f[miss] = self.start(C[miss])
+        if miss.any():          # a redundant row: from a vertex of the closest row on the hull
+            on = np.nonzero(~miss)[0]
+            f[miss] = f[on[np.argmax(C[miss] @ C[on].T, axis=1)]]
         return f
 
 
-def _solve_t(A, D):
-    """``l`` with ``A' l = d`` for the stacked (K, n, n) A and (K, n) D
-    (NaN where A is singular)."""
+def _inv_t(A):
+    """``inv(A')`` for the stacked (F, n, n) A (NaN where A is singular)."""
+    At = np.swapaxes(A, -1, -2)
     with np.errstate(all="ignore"):
         try:
-            return np.linalg.solve(np.swapaxes(A, -1, -2), D[..., None])[..., 0]
+            return np.linalg.inv(At)
         except np.linalg.LinAlgError:
-            out = np.full(D.shape, np.nan)
-            for t, (a, d) in enumerate(zip(A, D)):
+            out = np.full(A.shape, np.nan)
+            for t, a in enumerate(At):
                 try:
-                    out[t] = np.linalg.solve(a.T, d)
+                    out[t] = np.linalg.inv(a)
                 except np.linalg.LinAlgError:
                     pass
             return out
@@ -225,17 +231,22 @@ def _walk(C, hull: _Hull, D, f0, max_pivots: int = 400):
     for _ in range(max_pivots):
         if not len(todo):
             break
-        l = _solve_t(C[hull.act[f[todo]]], D[todo])
+        with np.errstate(all="ignore"):
+            l = np.einsum("kij,kj->ki", hull.inv_t[f[todo]], D[todo])
         fin = np.all(np.isfinite(l), axis=1)
         l = np.where(fin[:, None], l, 0.0)
         i = np.argmin(l, axis=1)
         lmin = l[np.arange(len(todo)), i]
         neg = fin & (lmin < -1e-12 * np.maximum(np.abs(l).max(axis=1), 1e-300))
         done = fin & ~neg
-        lam[todo[done]], ok[todo[done]] = np.maximum(l[done], 0.0), True
+        lam[todo[done]], ok[todo[done]] = l[done], True
         todo, i = todo[neg], i[neg]
         f[todo] = hull.nbr[f[todo], i]
     cols = hull.act[f]
+    # one step of iterative refinement (ill-conditioned vertices), then >= 0
+    with np.errstate(all="ignore"):
+        lam = lam + np.einsum("kij,kj->ki", hull.inv_t[f], D - np.einsum("kl,kli->ki", lam, C[cols]))
+    lam = np.where(ok[:, None] & np.isfinite(lam), np.maximum(lam, 0.0), 0.0)
     res = np.abs(np.einsum("kl,kli->ki", lam, C[cols]) - D).max(axis=1)
     ok &= res <= 1e-9 * np.maximum(np.abs(D).max(axis=1), 1e-300)
     return cols, lam, f, ok
@@ -273,13 +284,15 @@ def _images_certificates(sys_, C, h, hull: _Hull, D):
     return cols.reshape(M, K, n), lam.reshape(M, K, n)
 
 
-def _least_fixpoint(b, cols, lam, h0, delta, max_iter: int = 200):
+def _least_fixpoint(b, cols, lam, h0, delta, sig=None, max_iter: int = 200):
     """Least ``h >= h0`` with ``h >= b_k + delta + Lam_k h`` for every mode,
-    by Howard's policy iteration on the max (per policy, a choice of
-    ``h0`` or one mode per row, one sparse linear solve; the values grow to
-    the least fixpoint when every policy's ``Lam`` is a contraction). Falls
-    back to the LP (:func:`_least_fixpoint_lp`) if they do not; None if
-    there is none."""
+    by Howard's policy iteration on the max: a policy chooses per row
+    ``h0`` (0) or a mode k (k + 1); its values solve one sparse linear
+    system and lie below every fixpoint when its ``Lam`` is a contraction;
+    improving the policy raises them to the least fixpoint. ``sig`` (K,):
+    a starting policy (the last one found). Falls back to the LP
+    (:func:`_least_fixpoint_lp`) on a policy that is not a contraction.
+    Returns ``(h or None, sig)``."""
     from scipy import sparse
     from scipy.sparse.linalg import spsolve
 
@@ -288,25 +301,33 @@ def _least_fixpoint(b, cols, lam, h0, delta, max_iter: int = 200):
     rows = np.repeat(ar, n)
     L = [sparse.csr_matrix((lam[k].ravel(), (rows, cols[k].ravel())), shape=(K, K)) for k in range(M)]
     bb = b + delta
-    sig, h = np.zeros(K, int), np.array(h0, float)
+
+    def values(sig):
+        sel = np.nonzero(sig > 0)[0]
+        m = sig[sel] - 1
+        A = sparse.eye(K, format="csr") - sparse.csr_matrix(
+            (lam[m, sel].ravel(), (np.repeat(sel, n), cols[m, sel].ravel())), shape=(K, K))
+        with np.errstate(all="ignore"):
+            return spsolve(A.tocsc(), np.where(sig > 0, bb[np.maximum(sig - 1, 0), ar], h0))
+
+    if sig is None:
+        sig, h = np.zeros(K, int), np.array(h0, float)
+    else:
+        h = values(sig)
+        if not np.all(np.isfinite(h)):
+            sig, h = np.zeros(K, int), np.array(h0, float)
     for _ in range(max_iter):
         cand = np.vstack([h0[None]] + [bb[k] + L[k] @ h for k in range(M)])      # (M + 1, K)
         new = np.argmax(cand, axis=0)
         better = cand[new, ar] > cand[sig, ar] + 1e-12 * np.abs(cand[sig, ar])
         if not better.any():
-            return h
+            return h, sig
         sig = np.where(better, new, sig)
-        sel = np.nonzero(sig > 0)[0]
-        m = sig[sel] - 1
-        A = sparse.eye(K, format="csr") - sparse.csr_matrix(
-            (lam[m, sel].ravel(), (np.repeat(sel, n), cols[m, sel].ravel())), shape=(K, K))
-        rhs = np.where(sig > 0, bb[np.maximum(sig - 1, 0), ar], h0)
-        with np.errstate(all="ignore"):
-            hn = spsolve(A.tocsc(), rhs)
+        hn = values(sig)
         if not (np.all(np.isfinite(hn)) and np.all(hn >= h - 1e-9 * np.abs(h))):
             break          # a policy that is not a contraction: the LP decides
         h = hn
-    return _least_fixpoint_lp(b, cols, lam, h0, delta)
+    return _least_fixpoint_lp(b, cols, lam, h0, delta), None
 
 
 def _least_fixpoint_lp(b, cols, lam, h0, delta):
@@ -324,13 +345,15 @@ def _least_fixpoint_lp(b, cols, lam, h0, delta):
     return r.x if r.status == 0 and np.all(np.isfinite(r.x)) else None
 
 
-def _policy_iteration(sys_, C, h, max_iter: int, delta: float, box_rows):
+def _policy_iteration(sys_, C, h, max_iter: int, delta: float, box_rows, tol: float = 1e-5):
     """Policy iteration from ``h`` (K,); returns the smallest invariant ``h``
-    found (or None). Stops when the rows of the box settle."""
+    found (or None). Stops when the rows of the box settle (relative change
+    below ``tol``; each iterate is invariant, stopping early only leaves T
+    a little larger)."""
     h0 = np.max(C @ sys_.z0.T, axis=1)
     b, D = sys_.b(C), sys_.images(C)
     watch = box_rows.ravel()
-    best = None
+    best, sig = None, None
     for _ in range(max_iter):
         hull = _Hull(C, h)
         cols, lam = _images_certificates(sys_, C, h, hull, D)
@@ -340,9 +363,9 @@ def _policy_iteration(sys_, C, h, max_iter: int, delta: float, box_rows):
             prev = best
             best = h.copy() if best is None else np.minimum(best, h)
             # converged when the box rows (the bounds) stop moving
-            if prev is not None and np.all(best[watch] >= prev[watch] * (1 - 1e-6)):
+            if prev is not None and np.all(best[watch] >= prev[watch] * (1 - tol)):
                 break
-        hn = _least_fixpoint(b, cols, lam, h0, delta)
+        hn, sig = _least_fixpoint(b, cols, lam, h0, delta, sig)
         if hn is None or not np.all(hn > 0):
             break
         h = np.minimum(h, hn) if invariant else hn
@@ -432,23 +455,43 @@ def lookahead(sys_: _Scaled, C, h, box_rows, c0, expansions: int = 100000, batch
     already computed."""
     hull = _Hull(C, h) if hull is None else hull
     box, n, M = _box(h, box_rows), len(c0), sys_.M
-    A, Cs = np.zeros(1), np.asarray(c0, float)[None]
-    U, fs = _support_T(C, h, box, hull, Cs, hull.start(Cs))
-    start, done = float(np.max(Cs @ sys_.z0.T)), 0
-    while done < expansions and U.max() > stop_at:
-        k = min(batch, len(U))
-        top = np.argpartition(-U, k - 1)[:k]
-        rest = np.ones(len(U), bool)
-        rest[top] = False
+    # the tree in preallocated arrays; an expanded node's U is -inf (no leaf)
+    cap = 1 + M * (expansions + batch)
+    A, Cs, U, fs = np.zeros(cap), np.zeros((cap, n)), np.full(cap, -np.inf), np.zeros(cap, int)
+    Cs[0] = c0
+    U[:1], fs[:1] = _support_T(C, h, box, hull, Cs[:1], hull.start(Cs[:1]))
+    start, done, size = float(np.max(Cs[:1] @ sys_.z0.T)), 0, 1
+    while done < expansions and U[:size].max() > stop_at:
+        k = min(batch, size)
+        top = np.argpartition(-U[:size], k - 1)[:k]
+        top = top[U[top] > -np.inf]
         A2 = (A[top][None, :] + sys_.b(Cs[top])).ravel()      # (M * k,) mode-major
         C2 = sys_.images(Cs[top]).reshape(-1, n)
         u2, f2 = _support_T(C, h, box, hull, C2, np.tile(fs[top], M))
-        U2 = A2 + u2
         start = max(start, float(np.max(A2 + np.max(C2 @ sys_.z0.T, axis=1))))
-        A, Cs, U = np.concatenate([A[rest], A2]), np.vstack([Cs[rest], C2]), np.concatenate([U[rest], U2])
-        fs = np.concatenate([fs[rest], f2])
-        done += k
-    return max(float(U.max()), start)
+        new = slice(size, size + len(A2))
+        A[new], Cs[new], U[new], fs[new] = A2, C2, A2 + u2, f2
+        U[top] = -np.inf
+        size += len(A2)
+        done += len(top)
+    return max(float(U[:size].max()), start)
+
+
+class _Stages:
+    """Progress: one line per finished stage on stderr, once the bound has
+    been running for more than ``after`` seconds (silent when it is quick
+    or ``out`` is None)."""
+
+    def __init__(self, out=sys.stderr, after: float = 1.0):
+        self.out, self.after = out, after
+        self.t0 = self.t = time.perf_counter()
+
+    def __call__(self, what: str) -> None:
+        now = time.perf_counter()
+        if self.out is not None and now - self.t0 > self.after:
+            print(f"pydesign: polytope state bound: {what} ({now - self.t:.1f} s; {now - self.t0:.1f} s so far)",
+                  file=self.out, flush=True)
+        self.t = now
 
 
 def _unit_rows(C, decimals: int = 7):
@@ -461,7 +504,7 @@ def _unit_rows(C, decimals: int = 7):
 
 def polytope_bound(F, G, lo, hi, y_lo: float, y_hi: float, X_prior: np.ndarray,
                    n_random: int = 100, every: int = 5, max_iter: int = 25,
-                   expansions: int = 100000, seed: int = 0) -> PolytopeBound | None:
+                   expansions: int = 100000, seed: int = 0, progress=sys.stderr) -> PolytopeBound | None:
     """Guaranteed ``max |x_i|`` [degC] (n,) from a verified invariant
     template polytope tightened by a lookahead (module docstring), or None
     if none verifies.
@@ -469,11 +512,13 @@ def polytope_bound(F, G, lo, hi, y_lo: float, y_hi: float, X_prior: np.ndarray,
     X_prior : (n,) any valid bound (sets the scaling only). n_random :
     random template directions besides ``+-e_i``; every : costate sampling
     step along the worst sequences; max_iter : policy iterations;
-    expansions : lookahead nodes per state and sign (:func:`lookahead`).
-    Deterministic (seeded)."""
+    expansions : lookahead nodes per state and sign (:func:`lookahead`);
+    progress : a text stream for one line per stage when it takes more
+    than a second (None: silent). Deterministic (seeded)."""
     from scipy.spatial import ConvexHull
 
     n = F.shape[1]
+    stage = _Stages(progress)
     s = 2.0 ** np.round(np.log2(np.maximum(np.asarray(X_prior, float), 1e-300)))
     sys_ = _Scaled(F, G, lo, hi, y_lo, y_hi, s)
     r = max(float(np.max(np.abs(np.linalg.eigvals(f)))) for f in F)
@@ -487,6 +532,7 @@ def polytope_bound(F, G, lo, hi, y_lo: float, y_hi: float, X_prior: np.ndarray,
     dirs /= np.linalg.norm(dirs, axis=1)[:, None]
     val, sig, y0, x_end = worst_cases(F, G, lo, hi, y_lo, y_hi, dirs, N)
     reached = np.maximum(val[:n], val[n:2 * n])
+    stage(f"worst-case sequences for {len(dirs)} directions, {N} steps")
     Z = np.vstack([x_end / s, sys_.z0])
     FT = np.transpose(sys_.F, (0, 2, 1))
 
@@ -505,13 +551,16 @@ def polytope_bound(F, G, lo, hi, y_lo: float, y_hi: float, X_prior: np.ndarray,
         h = np.max(C @ Z.T, axis=1)
         h = h * (1 + 1e-3 * rng.random(len(h)))       # generic: no degenerate start vertices
         h = _policy_iteration(sys_, C, h, max_iter, 1e-6, box_rows)
+        stage(f"invariant polytope, {len(C)} rows (policy iteration)")
         if h is None:
             return None
         margin = verify(sys_, C, h, box_rows)
+        stage(f"independent check (margin {margin:.3g})" if margin is not None else "independent check failed")
         if margin is None or not margin > 0:
             return None
         hull = _Hull(C, h)
         reached = np.maximum(reached, _policy_witnesses(sys_, C, h, box_rows, hull, N))
+        stage("witness sequences of the polytope's policy")
         box = _box(h, box_rows) * s
         bound = np.empty(n)
         for i in range(n):
@@ -522,6 +571,7 @@ def polytope_bound(F, G, lo, hi, y_lo: float, y_hi: float, X_prior: np.ndarray,
                 c0[i] = sgn * s[i]                 # +-x_i in z coordinates: values in degC
                 got = max(got, lookahead(sys_, C, h, box_rows, c0, expansions, stop_at=got, hull=hull))
             bound[i] = got
+            stage(f"lookahead, state {i + 1} of {n}")
     except Exception:          # qhull precision / LP trouble: no polytope, the caller keeps its bound
         return None
     bound = bound * (1 + 1e-9)
