@@ -98,7 +98,7 @@ def worst_cases(F, G, lo, hi, y_lo, y_hi, C_end: np.ndarray, N: int, iters: int 
         C = np.empty((N + 1, K, n))
         C[N] = C_end
         for t in range(N - 1, -1, -1):
-            C[t] = np.einsum("kij,kj->ki", FT[sig[:, t]], C[t + 1])
+            C[t] = (FT[sig[:, t]] @ C[t + 1][:, :, None])[..., 0]
         return C
 
     def value(sig, C):
@@ -123,20 +123,25 @@ def worst_cases(F, G, lo, hi, y_lo, y_hi, C_end: np.ndarray, N: int, iters: int 
         keep(sig, v, y0)
         x = np.repeat(y0[:, None], n, axis=1)
         new = np.empty_like(sig)
+        # everything that depends on the costates only, for all steps at once:
+        # F_k' c_{t+1}, the best corner's input term and its value
+        FTc = C[1:, None] @ F[None]                                  # (N, M, K, n)
+        gc = C[1:, None] @ G[None]                                   # (N, M, K, d)
+        S = _support(gc, wc, half)                                   # (N, M, K)
+        Gw = (wc + np.where(gc > 0, half, -half)) @ GT[None]          # (N, M, K, n)
         for t in range(N):
-            Fx = np.einsum("mij,kj->mki", F, x)
-            gc = np.einsum("mdn,kn->mkd", GT, C[t + 1])
-            k = np.argmax(np.einsum("mki,ki->mk", Fx, C[t + 1]) + _support(gc, wc, half), axis=0)
+            k = np.argmax((FTc[t] * x).sum(axis=2) + S[t], axis=0)
             new[:, t] = k
-            w = wc + np.where(gc[k, rows] > 0, half, -half)
-            x = Fx[k, rows] + np.einsum("kij,kj->ki", G[k], w)
+            x = (F[k] @ x[:, :, None])[..., 0] + Gw[t, k, rows]
+        if np.array_equal(new, sig):        # a fixed point of the improvement
+            break
         sig = new
     C = costates(best_sig)
     x = np.repeat(best_y0[:, None], n, axis=1)
     for t in range(N):
         k = best_sig[:, t]
-        gc = np.einsum("kdn,kn->kd", GT[k], C[t + 1])
-        x = np.einsum("kij,kj->ki", F[k], x) + np.einsum("kij,kj->ki", G[k], wc + np.where(gc > 0, half, -half))
+        gc = (GT[k] @ C[t + 1][:, :, None])[..., 0]
+        x = (F[k] @ x[:, :, None])[..., 0] + (G[k] @ (wc + np.where(gc > 0, half, -half))[:, :, None])[..., 0]
     return best_v, best_sig, best_y0, x
 
 
@@ -228,25 +233,23 @@ def _walk(C, hull: _Hull, D, f0, max_pivots: int = 400):
     f = np.array(f0, dtype=int)
     lam, ok = np.zeros((K, n)), np.zeros(K, bool)
     todo = np.arange(K)
-    for _ in range(max_pivots):
-        if not len(todo):
-            break
-        with np.errstate(all="ignore"):
-            l = np.einsum("kij,kj->ki", hull.inv_t[f[todo]], D[todo])
-        fin = np.all(np.isfinite(l), axis=1)
-        l = np.where(fin[:, None], l, 0.0)
-        i = np.argmin(l, axis=1)
-        lmin = l[np.arange(len(todo)), i]
-        neg = fin & (lmin < -1e-12 * np.maximum(np.abs(l).max(axis=1), 1e-300))
-        done = fin & ~neg
-        lam[todo[done]], ok[todo[done]] = l[done], True
-        todo, i = todo[neg], i[neg]
-        f[todo] = hull.nbr[f[todo], i]
-    cols = hull.act[f]
-    # one step of iterative refinement (ill-conditioned vertices), then >= 0
     with np.errstate(all="ignore"):
+        for _ in range(max_pivots):
+            if not len(todo):
+                break
+            l = np.einsum("kij,kj->ki", hull.inv_t[f[todo]], D[todo])
+            fin = np.isfinite(l).all(axis=1)
+            i = np.argmin(l, axis=1)
+            lmin = l[np.arange(len(todo)), i]
+            neg = fin & (lmin < -1e-12 * np.abs(l).max(axis=1))
+            done = fin & ~neg
+            lam[todo[done]], ok[todo[done]] = l[done], True
+            todo, i = todo[neg], i[neg]
+            f[todo] = hull.nbr[f[todo], i]
+        cols = hull.act[f]
+        # one step of iterative refinement (ill-conditioned vertices), then >= 0
         lam = lam + np.einsum("kij,kj->ki", hull.inv_t[f], D - np.einsum("kl,kli->ki", lam, C[cols]))
-    lam = np.where(ok[:, None] & np.isfinite(lam), np.maximum(lam, 0.0), 0.0)
+        lam = np.where(ok[:, None] & np.isfinite(lam), np.maximum(lam, 0.0), 0.0)
     res = np.abs(np.einsum("kl,kli->ki", lam, C[cols]) - D).max(axis=1)
     ok &= res <= 1e-9 * np.maximum(np.abs(D).max(axis=1), 1e-300)
     return cols, lam, f, ok
@@ -423,13 +426,14 @@ def _policy_witnesses(sys_: _Scaled, C, h, box_rows, hull: _Hull, N: int) -> np.
     corner, best start; N steps."""
     n, M, rows = sys_.n, sys_.M, np.arange(2 * sys_.n)
     c, val = np.vstack([np.diag(sys_.s), -np.diag(sys_.s)]), np.zeros(2 * n)
-    box, f = _box(h, box_rows), hull.start(c)
+    box, f = _box(h, box_rows), np.tile(hull.start(c), M)
     for _ in range(N):
         Dm, bm = sys_.images(c), sys_.b(c)
-        u, fm = _support_T(C, h, box, hull, Dm.reshape(-1, n), np.tile(f, M))
+        # each mode's walk starts where that mode's ended one step before
+        u, f = _support_T(C, h, box, hull, Dm.reshape(-1, n), f)
         k = np.argmax(bm + u.reshape(M, -1), axis=0)
         val += bm[k, rows]
-        c, f = Dm[k, rows], fm.reshape(M, -1)[k, rows]
+        c = Dm[k, rows]
     val += np.max(c @ sys_.z0.T, axis=1)
     return np.maximum(val[:n], val[n:])
 
