@@ -164,6 +164,34 @@ class _Scaled:
         """Rows ``F_k' c_j`` (M, K, n)."""
         return np.einsum("kj,mji->mki", C, self.F)
 
+    def groups(self, rtol: float = 1e-9) -> list[list[int]]:
+        """Modes whose F agree to ``rtol`` (relative to the largest entry),
+        the first of each group its representative (a mode that only
+        switches an input off has the same F up to the design's rounding)."""
+        scale = float(np.abs(self.F).max())
+        out: list[list[int]] = []
+        for k in range(self.M):
+            for g in out:
+                if np.abs(self.F[k] - self.F[g[0]]).max() <= rtol * scale:
+                    g.append(k)
+                    break
+            else:
+                out.append([k])
+        return out
+
+    def grouped(self, C, groups, box):
+        """One step back for each group of modes with (nearly) the same F:
+        rows ``F_g' c_j`` (G, K, n) of the representative and the worst
+        input term over the group (G, K), ``max_k max_w c' G_k w +
+        |(F_k - F_g)' c|' box`` (the difference of the F's on a state in
+        the box ``|z| <= box``: exact for the representative, a bound for
+        the others)."""
+        b = self.b(C)
+        D = np.einsum("kj,mji->mki", C, self.F[[g[0] for g in groups]])
+        bg = np.array([np.max([b[k] + np.abs(C @ (self.F[k] - self.F[g[0]])) @ box for k in g], axis=0)
+                       for g in groups])
+        return D, bg
+
 
 class _Hull:
     """The vertices of ``T = {z : C z <= h}`` (the origin inside), each with
@@ -348,7 +376,7 @@ def _least_fixpoint_lp(b, cols, lam, h0, delta):
     return r.x if r.status == 0 and np.all(np.isfinite(r.x)) else None
 
 
-def _policy_iteration(sys_, C, h, max_iter: int, delta: float, box_rows, tol: float = 1e-5):
+def _policy_iteration(sys_, C, h, max_iter: int, delta: float, box_rows, tol: float = 1e-3):
     """Policy iteration from ``h`` (K,); returns the smallest invariant ``h``
     found (or None). Stops when the rows of the box settle (relative change
     below ``tol``; each iterate is invariant, stopping early only leaves T
@@ -438,7 +466,7 @@ def _policy_witnesses(sys_: _Scaled, C, h, box_rows, hull: _Hull, N: int) -> np.
     return np.maximum(val[:n], val[n:])
 
 
-def lookahead(sys_: _Scaled, C, h, box_rows, c0, expansions: int = 100000, batch: int = 1000,
+def lookahead(sys_: _Scaled, C, h, box_rows, c0, expansions: int = 100000, batch: int = 5000,
               stop_at: float = -np.inf, hull: _Hull | None = None) -> float:
     """A guaranteed ``max c0' z`` over every reachable state, at most the
     support of the verified invariant T and usually tighter.
@@ -450,15 +478,19 @@ def lookahead(sys_: _Scaled, C, h, box_rows, c0, expansions: int = 100000, batch
     ``A + max_T c`` (certified, :func:`_support_T`; the walk for a child
     starts at its parent's maximiser) and, for the states of exactly that
     length, by ``A + max_start c``. Best-first: the ``batch`` leaves with
-    the largest bound are expanded into their M children, until
-    ``expansions`` nodes are expanded or the bound is <= ``stop_at``.
+    the largest bound are expanded into their children, one per group of
+    modes with the same F (:meth:`_Scaled.grouped`: a mode that only
+    switches an input off adds no branch), until ``expansions`` nodes are
+    expanded or the bound is <= ``stop_at``.
     Returns the max over the leaves' bounds and every node's start value.
 
     c0 : (n,) direction in z coordinates; the result is in the units of
     ``c0' z`` (degC for ``c0 = +-s_i e_i``); hull : ``_Hull(C, h)`` if
     already computed."""
     hull = _Hull(C, h) if hull is None else hull
-    box, n, M = _box(h, box_rows), len(c0), sys_.M
+    box, n = _box(h, box_rows), len(c0)
+    groups = sys_.groups()
+    M = len(groups)          # children per node: one per group of modes with the same F
     # the tree in preallocated arrays; an expanded node's U is -inf (no leaf)
     cap = 1 + M * (expansions + batch)
     A, Cs, U, fs = np.zeros(cap), np.zeros((cap, n)), np.full(cap, -np.inf), np.zeros(cap, int)
@@ -469,8 +501,9 @@ def lookahead(sys_: _Scaled, C, h, box_rows, c0, expansions: int = 100000, batch
         k = min(batch, size)
         top = np.argpartition(-U[:size], k - 1)[:k]
         top = top[U[top] > -np.inf]
-        A2 = (A[top][None, :] + sys_.b(Cs[top])).ravel()      # (M * k,) mode-major
-        C2 = sys_.images(Cs[top]).reshape(-1, n)
+        D2, b2 = sys_.grouped(Cs[top], groups, box)
+        A2 = (A[top][None, :] + b2).ravel()                   # (M * k,) group-major
+        C2 = D2.reshape(-1, n)
         u2, f2 = _support_T(C, h, box, hull, C2, np.tile(fs[top], M))
         start = max(start, float(np.max(A2 + np.max(C2 @ sys_.z0.T, axis=1))))
         new = slice(size, size + len(A2))
