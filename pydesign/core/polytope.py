@@ -447,18 +447,21 @@ def _support_T(C, h, box, hull: _Hull, D, f0):
     return _dual_value(C, h, box, D, cols, lam), f
 
 
-def _policy_witnesses(sys_: _Scaled, C, h, box_rows, hull: _Hull, N: int) -> np.ndarray:
+def _policy_witnesses(sys_: _Scaled, C, hull: _Hull, N: int) -> np.ndarray:
     """``max |x_i|`` [degC] (n,) that real sequences reach: backward from
     ``+-x_i``, each step the mode whose image T bounds worst
     (``max_w c' G_k w + max_T (F_k' c)' z``), inputs at the maximising
     corner, best start; N steps."""
     n, M, rows = sys_.n, sys_.M, np.arange(2 * sys_.n)
     c, val = np.vstack([np.diag(sys_.s), -np.diag(sys_.s)]), np.zeros(2 * n)
-    box, f = _box(h, box_rows), np.tile(hull.start(c), M)
+    f = np.tile(hull.start(c), M)
     for _ in range(N):
         Dm, bm = sys_.images(c), sys_.b(c)
-        # each mode's walk starts where that mode's ended one step before
-        u, f = _support_T(C, h, box, hull, Dm.reshape(-1, n), f)
+        # each mode's walk starts where that mode's ended one step before;
+        # the support only steers the choice (the values are exact sums)
+        D = Dm.reshape(-1, n)
+        f = _walk(C, hull, D, f)[2]
+        u = np.einsum("ki,ki->k", D, hull.V[f])
         k = np.argmax(bm + u.reshape(M, -1), axis=0)
         val += bm[k, rows]
         c = Dm[k, rows]
@@ -541,7 +544,8 @@ def _unit_rows(C, decimals: int = 7):
 
 def polytope_bound(F, G, lo, hi, y_lo: float, y_hi: float, X_prior: np.ndarray,
                    n_random: int = 100, every: int = 5, max_iter: int = 25,
-                   expansions: int = 100000, seed: int = 0, progress=sys.stderr) -> PolytopeBound | None:
+                   expansions: int = 100000, seed: int = 0, witnesses: bool = True,
+                   progress=sys.stderr) -> PolytopeBound | None:
     """Guaranteed ``max |x_i|`` [degC] (n,) from a verified invariant
     template polytope tightened by a lookahead (module docstring), or None
     if none verifies.
@@ -550,7 +554,9 @@ def polytope_bound(F, G, lo, hi, y_lo: float, y_hi: float, X_prior: np.ndarray,
     random template directions besides ``+-e_i``; every : costate sampling
     step along the worst sequences; max_iter : policy iterations;
     expansions : lookahead nodes per state and sign (:func:`lookahead`);
-    progress : a text stream for one line per stage when it takes more
+    witnesses : also follow the mode policy the final T finds worst
+    (:func:`_policy_witnesses`: a better ``reached``, ~1 s; the bound does
+    not depend on it); progress : a text stream for one line per stage when it takes more
     than a second (None: silent). Deterministic (seeded)."""
     from scipy.spatial import ConvexHull
 
@@ -596,8 +602,9 @@ def polytope_bound(F, G, lo, hi, y_lo: float, y_hi: float, X_prior: np.ndarray,
         if margin is None or not margin > 0:
             return None
         hull = _Hull(C, h)
-        reached = np.maximum(reached, _policy_witnesses(sys_, C, h, box_rows, hull, N))
-        stage("witness sequences of the polytope's policy")
+        if witnesses:
+            reached = np.maximum(reached, _policy_witnesses(sys_, C, hull, N))
+            stage("witness sequences of the polytope's policy")
         box = _box(h, box_rows) * s
         bound = np.empty(n)
         for i in range(n):

@@ -572,7 +572,7 @@ def _state_bounds(F, G, lo, hi, y_lo, y_hi, design, method: str = "ellipsoid") -
     elif method == "polytope":
         from .polytope import polytope_bound
 
-        Xp = polytope_bound(F, G, lo, hi, y_lo, y_hi, X)
+        Xp = polytope_bound(F, G, lo, hi, y_lo, y_hi, X, witnesses=False)
         if Xp is not None:
             X = np.minimum(X, Xp.bound)
     return X
