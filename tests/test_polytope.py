@@ -2,7 +2,9 @@
 system: the bound holds on random and constructed trajectories, lies above
 what is reached, is tighter than the common invariant ellipsoid, the
 lookahead tightens it below the polytope's own box, and the independent
-check rejects a polytope that is not invariant."""
+check rejects a polytope that is not invariant. The machinery: the simplex
+walk finds maximising vertices (vs brute force), Howard's fixpoint is the
+LP's, modes with the same F share a lookahead branch, progress lines."""
 from __future__ import annotations
 
 import numpy as np
@@ -77,3 +79,81 @@ def test_check_rejects_a_shrunk_polytope(system):
     box = np.concatenate([pb.reached, pb.reached]) / np.concatenate([pb.scale, pb.scale]) * 0.99
     m = polytope.verify(sys_, C, box, np.array([np.arange(n), n + np.arange(n)]))
     assert m is None or m < 0
+
+
+def test_walk_finds_the_maximising_vertex(system):
+    """The simplex walk on T's vertex graph (from random vertices) ends at
+    a maximiser of every direction: its certificate's value equals the
+    brute-force maximum over all of qhull's vertices, with lam >= 0."""
+    F, G, lo, hi, X0, pb = system
+    hull = polytope._Hull(pb.C, pb.h)
+    rng = np.random.default_rng(5)
+    D = rng.normal(size=(400, 3))
+    cols, lam, f, ok = polytope._walk(pb.C, hull, D, rng.integers(len(hull.V), size=len(D)))
+    assert ok.all() and np.all(lam >= 0)
+    brute = np.max(D @ hull.V.T, axis=1)
+    dual = np.einsum("kl,kl->k", lam, pb.h[cols])
+    assert np.allclose(dual, brute, rtol=1e-9, atol=1e-12)
+    # and the certified value never lies below a point of T
+    box = polytope._box(pb.h, pb.box_rows)
+    assert np.all(polytope._dual_value(pb.C, pb.h, box, D, cols, lam) >= brute - 1e-12)
+
+
+def test_howard_fixpoint_is_the_least_fixpoint(system):
+    """Howard's policy iteration on the max gives the LP's least fixpoint
+    of one policy, and satisfies it exactly (the LP only to its tolerance)."""
+    F, G, lo, hi, X0, pb = system
+    sys_ = polytope._Scaled(F, G, lo, hi, -20.0, 300.0, pb.scale)
+    hull = polytope._Hull(pb.C, pb.h)
+    b, D = sys_.b(pb.C), sys_.images(pb.C)
+    cols, lam = polytope._images_certificates(sys_, pb.C, pb.h, hull, D)
+    h0 = np.max(pb.C @ sys_.z0.T, axis=1)
+    hh, _ = polytope._least_fixpoint(b, cols, lam, h0, 1e-6)
+    hl = polytope._least_fixpoint_lp(b, cols, lam, h0, 1e-6)
+    assert np.allclose(hh, hl, rtol=1e-5)
+    g = np.max(np.vstack([h0[None], b + 1e-6 + np.einsum("mkl,mkl->mk", lam, hh[cols])]), axis=0)
+    assert np.allclose(g, hh, rtol=1e-12, atol=1e-14)
+
+
+def test_modes_with_the_same_F_share_a_branch():
+    """A mode that only switches an input off (same F up to rounding) is
+    one branch of the lookahead; the bound still holds on random switching
+    among all three modes and is not below what they reach."""
+    F1 = np.array([[0.95, 0.04, -0.10], [0.02, 0.97, -0.20], [0.05, 0.0, 0.90]])
+    F2 = np.array([[0.90, 0.08, -0.05], [0.01, 0.96, -0.30], [0.06, 0.01, 0.88]])
+    G1 = np.array([[0.01, 0.10, 0.0], [0.0, 0.20, 0.01], [0.0, 0.05, 0.0]])
+    G2 = np.array([[0.0, 0.05, 0.01], [0.0, 0.30, 0.0], [0.0, 0.06, 0.01]])
+    G3 = G1.copy()
+    G3[:, 0] = 0.0                                    # heater off
+    F = np.array([F1, F2, F1 + 1e-13])
+    G = np.array([G1, G2, G3])
+    lo, hi = np.array([0.0, -20.0, 0.0]), np.array([750.0, 300.0, 45.0])
+    X0 = quantize.ellipsoid_bound(F, G, lo, hi, -20.0, 300.0, 0.999)
+    pb = polytope.polytope_bound(F, G, lo, hi, -20.0, 300.0, X0, n_random=60, every=3, progress=None)
+    assert pb is not None
+    assert polytope._Scaled(F, G, lo, hi, -20.0, 300.0, pb.scale).groups() == [[0, 2], [1]]
+    rng = np.random.default_rng(4)
+    worst = np.zeros(3)
+    for _ in range(20):
+        x = np.full(3, rng.uniform(-20, 300))
+        for _ in range(600):
+            k = rng.integers(3)
+            x = F[k] @ x + G[k] @ np.where(rng.random(3) < 0.5, lo, hi)
+            worst = np.maximum(worst, np.abs(x))
+    assert np.all(worst <= pb.bound) and np.all(pb.reached <= pb.bound)
+    # measured 0.993-0.997
+    assert np.all(pb.bound <= pb.box) and np.all(pb.reached >= 0.98 * pb.bound), pb.reached / pb.bound
+
+
+def test_progress_one_line_per_stage_after_a_second():
+    import io
+
+    out = io.StringIO()
+    quiet = polytope._Stages(out, after=60.0)
+    quiet("policy iteration")
+    assert out.getvalue() == ""
+    loud = polytope._Stages(out, after=0.0)
+    loud("policy iteration")
+    loud("lookahead, state 1 of 3")
+    lines = out.getvalue().splitlines()
+    assert len(lines) == 2 and lines[0].startswith("pydesign: polytope state bound: policy iteration (")
