@@ -88,10 +88,12 @@ def bounds():
     out = []
     for name in ("toy-c32", "fuser-c32", "fuser-c32-polytope"):
         cfg, fp = tb.CONFIGS[name]
+        t = time.perf_counter()
         result = pipeline.build(rc.EXAMPLES / cfg, **fp)
+        t = time.perf_counter() - t
         wcs = tb.worst_cases(result, restarts=max(3, tb.RESTARTS.get(name, 1)))
         reached, r = tb.ratios(result, wcs)
-        out.append((name, result.model.state_names, result.quantized.state_bound, reached, r))
+        out.append((name, result.model.state_names, result.quantized.state_bound, reached, r, t))
     return out
 
 
@@ -155,9 +157,9 @@ def main(argv=None) -> int:
     print(f"| sanitizer findings | {san_find} |")
     print(f"| fuzz executions of `<prefix>_step` (libFuzzer + ASan + UBSan, 128-bit oracle) | {fz_execs:,} in "
           f"{len(fz_rows)} x {fsec} s, {fz_find} findings |")
-    for name, states, b, reached, r in bnd:
+    for name, states, b, reached, r, t in bnd:
         cells = ", ".join(f"{s} {ri:.1%}" for s, ri in zip(states, r))
-        print(f"| bound ratio reached/proven, {name} | {cells} |")
+        print(f"| bound ratio reached/proven, {name} (pipeline build {t:.1f} s) | {cells} |")
     print(f"| random-model corpus ({len(outs)} models, seed 20240606) | "
           + ", ".join(f"{k}: {v}" for k, v in counts.most_common()) + f"; tracebacks: {tracebacks}, other failures: "
           f"{fails - tracebacks}; {sum(o.steps for o in outs):,} bit-exact steps; {t_corpus:.0f} s on {a.workers} workers |")
@@ -169,7 +171,7 @@ def main(argv=None) -> int:
         print(f"  sanitizers {name:18s} {b:12s} {txt}")
     for name, txt in fz_rows:
         print(f"  fuzz       {name:18s} {txt}")
-    for name, states, b, reached, r in bnd:
+    for name, states, b, reached, r, _ in bnd:
         for s, bi, ri, q in zip(states, b, reached, r):
             print(f"  bound      {name:10s} {s:10s} proven {bi:12.2f} reached {ri:12.2f}  {q:.1%}")
     print(f"\n(total {time.time() - t0:.0f} s)")

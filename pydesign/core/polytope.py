@@ -20,9 +20,11 @@ builds a polytope ``T = {x : c_j' x <= h_j}`` instead:
 3. The least invariant ``h`` for this template by policy iteration
    (Gaubert et al., *Static analysis by policy iteration on relational
    domains*): a policy writes ``max_{x in T} c_j' F_k x`` as ``lam' h`` with
-   ``F_k' c_j = C' lam``, ``lam >= 0`` (LP duality, read off a maximising
-   vertex); each policy's least fixpoint of
-   ``h = max(h0, max_k (b_k + Lam_k h))`` is an LP.
+   ``F_k' c_j = C' lam``, ``lam >= 0`` (LP duality: the multipliers of a
+   maximising vertex, found by the simplex method on T's vertex graph,
+   :func:`_walk`); each policy's least fixpoint of
+   ``h = max(h0, max_k (b_k + Lam_k h))`` by Howard's policy iteration on
+   the max (sparse linear solves; an LP as fallback).
 4. :func:`verify` re-checks the final ``(C, h)`` on its own: for every row
    and mode a dual certificate ``lam >= 0`` with its residual bounded by the
    polytope's own box, ``b + lam' h + |r|' box <= h`` in float with a
