@@ -547,7 +547,7 @@ def _unit_rows(C, decimals: int = 7):
 def polytope_bound(F, G, lo, hi, y_lo: float, y_hi: float, X_prior: np.ndarray,
                    n_random: int = 100, every: int = 5, max_iter: int = 25,
                    expansions: int = 100000, seed: int = 0, witnesses: bool = True,
-                   progress=sys.stderr) -> PolytopeBound | None:
+                   decay: float = 1e-3, progress=sys.stderr) -> PolytopeBound | None:
     """Guaranteed ``max |x_i|`` [degC] (n,) from a verified invariant
     template polytope tightened by a lookahead (module docstring), or None
     if none verifies.
@@ -558,8 +558,12 @@ def polytope_bound(F, G, lo, hi, y_lo: float, y_hi: float, X_prior: np.ndarray,
     expansions : lookahead nodes per state and sign (:func:`lookahead`);
     witnesses : also follow the mode policy the final T finds worst
     (:func:`_policy_witnesses`: a better ``reached``, ~1 s; the bound does
-    not depend on it); progress : a text stream for one line per stage when it takes more
-    than a second (None: silent). Deterministic (seeded)."""
+    not depend on it); decay : the worst-case sequences (witnesses and
+    template) run until the slowest mode has decayed to this (fuser: 1e-3,
+    1,714 steps, 3,346 rows: a tighter bound than 1e-4 at 3/4 of the cost;
+    1e-2 is too coarse a template); progress : a text stream for one line
+    per stage when it takes more than a second (None: silent).
+    Deterministic (seeded)."""
     from scipy.spatial import ConvexHull
 
     n = F.shape[1]
@@ -569,7 +573,7 @@ def polytope_bound(F, G, lo, hi, y_lo: float, y_hi: float, X_prior: np.ndarray,
     r = max(float(np.max(np.abs(np.linalg.eigvals(f)))) for f in F)
     if not r < 1:
         return None
-    N = int(min(20000, max(200, np.ceil(np.log(1e-4) / np.log(r)))))
+    N = int(min(20000, max(200, np.ceil(np.log(decay) / np.log(r)))))
     rng = np.random.default_rng(seed)
     U = rng.normal(size=(n_random, n))
     axes = np.vstack([np.eye(n), -np.eye(n)])

@@ -551,7 +551,7 @@ def state_bounds(sampled, design, method: str = "ellipsoid") -> np.ndarray:
     for one mode the exact l1 bound (:func:`l1_bound`) and, for a switched
     observer with ``method = "polytope"``, the verified invariant polytope
     (:func:`pydesign.core.polytope.polytope_bound`: within ~9 % of what a
-    constructed input sequence reaches, ~8 s instead of ~0.3 s for the fuser); each is
+    constructed input sequence reaches, ~6 s instead of ~0.3 s for the fuser); each is
     valid on its own. Depends on the design only, not on the word lengths (a
     sweep computes it once per design and passes it to :func:`quantize`)."""
     model = sampled.model

@@ -253,7 +253,7 @@ class FixedPoint(_Strict):
     # How the state bounds (hence the integer bits of each state) are proven
     # for a switched observer: "ellipsoid" (common invariant ellipsoids,
     # seconds) or "polytope" (a verified invariant polytope and a lookahead,
-    # about 2x tighter for the fuser, ~8 s of CPU). One-mode observers use the exact l1
+    # about 2x tighter for the fuser, ~6 s of CPU). One-mode observers use the exact l1
     # bound either way.
     state_bound: Literal["ellipsoid", "polytope"] = "ellipsoid"
 
