@@ -42,7 +42,7 @@ def test_bound_is_valid_and_tight(system):
     assert np.all(worst <= pb.bound)
     assert np.all(pb.reached <= pb.bound)
     assert np.all(pb.bound <= pb.box) and np.all(pb.box <= X0)
-    # measured 0.997-0.999 (the box of T alone: 0.94-0.98)
+    # measured 0.995-0.998 (the box of T alone: 0.94-0.98)
     assert np.all(pb.reached >= 0.99 * pb.bound), pb.reached / pb.bound
     assert pb.margin > 0
 

@@ -471,7 +471,7 @@ def _policy_witnesses(sys_: _Scaled, C, hull: _Hull, N: int) -> np.ndarray:
     return np.maximum(val[:n], val[n:])
 
 
-def lookahead(sys_: _Scaled, C, h, box_rows, c0, expansions: int = 100000, batch: int = 5000,
+def lookahead(sys_: _Scaled, C, h, box_rows, c0, expansions: int = 100000, batch: int = 2000,
               stop_at: float = -np.inf, hull: _Hull | None = None) -> float:
     """A guaranteed ``max c0' z`` over every reachable state, at most the
     support of the verified invariant T and usually tighter.
@@ -503,7 +503,7 @@ def lookahead(sys_: _Scaled, C, h, box_rows, c0, expansions: int = 100000, batch
     U[:1], fs[:1] = _support_T(C, h, box, hull, Cs[:1], hull.start(Cs[:1]))
     start, done, size = float(np.max(Cs[:1] @ sys_.z0.T)), 0, 1
     while done < expansions and U[:size].max() > stop_at:
-        k = min(batch, size)
+        k = min(batch, max(1, size // 4))      # best-first from the root on, not level by level
         top = np.argpartition(-U[:size], k - 1)[:k]
         top = top[U[top] > -np.inf]
         D2, b2 = sys_.grouped(Cs[top], groups, box)
