@@ -13,7 +13,7 @@ builds a polytope ``T = {x : c_j' x <= h_j}`` instead:
    the worst mode sequence and bang-bang inputs by the maximum principle
    (:func:`worst_cases`); the state they reach is a real trajectory of the
    float observer, so the true bound lies between it and the proven one.
-   More witnesses come from the mode policy the final T finds worst.
+   More witnesses (optional) come from the mode policy the final T finds worst.
 2. *Template* ``c_j``: facets of the hull of the reached states, ``+-e_i``
    and the costates of the worst sequences (the directions in which the
    support of the reachable set propagates).
