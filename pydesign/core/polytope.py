@@ -13,16 +13,18 @@ builds a polytope ``T = {x : c_j' x <= h_j}`` instead:
    the worst mode sequence and bang-bang inputs by the maximum principle
    (:func:`worst_cases`); the state they reach is a real trajectory of the
    float observer, so the true bound lies between it and the proven one.
-   More witnesses come from the mode policy the final T finds worst.
+   More witnesses (optional) come from the mode policy the final T finds worst.
 2. *Template* ``c_j``: facets of the hull of the reached states, ``+-e_i``
    and the costates of the worst sequences (the directions in which the
    support of the reachable set propagates).
 3. The least invariant ``h`` for this template by policy iteration
    (Gaubert et al., *Static analysis by policy iteration on relational
    domains*): a policy writes ``max_{x in T} c_j' F_k x`` as ``lam' h`` with
-   ``F_k' c_j = C' lam``, ``lam >= 0`` (LP duality, read off a maximising
-   vertex); each policy's least fixpoint of
-   ``h = max(h0, max_k (b_k + Lam_k h))`` is an LP.
+   ``F_k' c_j = C' lam``, ``lam >= 0`` (LP duality: the multipliers of a
+   maximising vertex, found by the simplex method on T's vertex graph,
+   :func:`_walk`); each policy's least fixpoint of
+   ``h = max(h0, max_k (b_k + Lam_k h))`` by Howard's policy iteration on
+   the max (sparse linear solves; an LP as fallback).
 4. :func:`verify` re-checks the final ``(C, h)`` on its own: for every row
    and mode a dual certificate ``lam >= 0`` with its residual bounded by the
    polytope's own box, ``b + lam' h + |r|' box <= h`` in float with a
@@ -38,6 +40,8 @@ Work is done in coordinates ``z = x / s`` with powers of two ``s`` (exact).
 """
 from __future__ import annotations
 
+import sys
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -96,7 +100,7 @@ def worst_cases(F, G, lo, hi, y_lo, y_hi, C_end: np.ndarray, N: int, iters: int 
         C = np.empty((N + 1, K, n))
         C[N] = C_end
         for t in range(N - 1, -1, -1):
-            C[t] = np.einsum("kij,kj->ki", FT[sig[:, t]], C[t + 1])
+            C[t] = (FT[sig[:, t]] @ C[t + 1][:, :, None])[..., 0]
         return C
 
     def value(sig, C):
@@ -121,20 +125,25 @@ def worst_cases(F, G, lo, hi, y_lo, y_hi, C_end: np.ndarray, N: int, iters: int 
         keep(sig, v, y0)
         x = np.repeat(y0[:, None], n, axis=1)
         new = np.empty_like(sig)
+        # everything that depends on the costates only, for all steps at once:
+        # F_k' c_{t+1}, the best corner's input term and its value
+        FTc = C[1:, None] @ F[None]                                  # (N, M, K, n)
+        gc = C[1:, None] @ G[None]                                   # (N, M, K, d)
+        S = _support(gc, wc, half)                                   # (N, M, K)
+        Gw = (wc + np.where(gc > 0, half, -half)) @ GT[None]          # (N, M, K, n)
         for t in range(N):
-            Fx = np.einsum("mij,kj->mki", F, x)
-            gc = np.einsum("mdn,kn->mkd", GT, C[t + 1])
-            k = np.argmax(np.einsum("mki,ki->mk", Fx, C[t + 1]) + _support(gc, wc, half), axis=0)
+            k = np.argmax((FTc[t] * x).sum(axis=2) + S[t], axis=0)
             new[:, t] = k
-            w = wc + np.where(gc[k, rows] > 0, half, -half)
-            x = Fx[k, rows] + np.einsum("kij,kj->ki", G[k], w)
+            x = (F[k] @ x[:, :, None])[..., 0] + Gw[t, k, rows]
+        if np.array_equal(new, sig):        # a fixed point of the improvement
+            break
         sig = new
     C = costates(best_sig)
     x = np.repeat(best_y0[:, None], n, axis=1)
     for t in range(N):
         k = best_sig[:, t]
-        gc = np.einsum("kdn,kn->kd", GT[k], C[t + 1])
-        x = np.einsum("kij,kj->ki", F[k], x) + np.einsum("kij,kj->ki", G[k], wc + np.where(gc > 0, half, -half))
+        gc = (GT[k] @ C[t + 1][:, :, None])[..., 0]
+        x = (F[k] @ x[:, :, None])[..., 0] + (G[k] @ (wc + np.where(gc > 0, half, -half))[:, :, None])[..., 0]
     return best_v, best_sig, best_y0, x
 
 
@@ -157,57 +166,135 @@ class _Scaled:
         """Rows ``F_k' c_j`` (M, K, n)."""
         return np.einsum("kj,mji->mki", C, self.F)
 
-
-def _vertices(C, h):
-    """Vertices of ``{z : C z <= h}`` (the origin inside) and, per vertex, the
-    n rows that define it (triangulated)."""
-    from scipy.spatial import HalfspaceIntersection
-
-    hs = HalfspaceIntersection(np.column_stack([C, -h]), np.zeros(C.shape[1]), qhull_options="Qt")
-    return hs.intersections, np.asarray(hs.dual_facets, dtype=int)
-
-
-def _policy(C, V, act, D, R: int = 40, chunk: int = 1500):
-    """Dual certificates for ``max_{z in T} d' z`` for every direction of D
-    (M, K, n): ``lam >= 0`` (M, K, n) on the rows ``cols`` (M, K, n) that
-    define a maximising vertex (the first of its triangulated copies whose
-    cone holds d), and the maxima (M, K). ``missing`` (M, K) marks rows
-    without one (degenerate vertices: solved by LP)."""
-    M, K, n = D.shape
-    cols, lam = np.zeros((M, K, n), int), np.zeros((M, K, n))
-    done, vmax = np.zeros((M, K), bool), np.zeros((M, K))
-    R = min(R, len(V))
-    for m in range(M):
-        for s0 in range(0, K, chunk):
-            Dm = D[m, s0:s0 + chunk]
-            vals = Dm @ V.T
-            vm = vals.max(axis=1)
-            vmax[m, s0:s0 + chunk] = vm
-            tol = 1e-9 * max(1.0, float(np.abs(vm).max()))
-            first = np.argmax(vals, axis=1)
-            top = None
-            for r in range(R):
-                todo = ~done[m, s0:s0 + chunk]
-                if not todo.any():
+    def groups(self, rtol: float = 1e-9) -> list[list[int]]:
+        """Modes whose F agree to ``rtol`` (relative to the largest entry),
+        the first of each group its representative (a mode that only
+        switches an input off has the same F up to the design's rounding)."""
+        scale = float(np.abs(self.F).max())
+        out: list[list[int]] = []
+        for k in range(self.M):
+            for g in out:
+                if np.abs(self.F[k] - self.F[g[0]]).max() <= rtol * scale:
+                    g.append(k)
                     break
-                if r == 1:   # the other near-maximal copies, best first
-                    top = np.argpartition(-vals, R - 1, axis=1)[:, :R]
-                    top = np.take_along_axis(top, np.argsort(-np.take_along_axis(vals, top, axis=1), axis=1), axis=1)
-                cand = first if r == 0 else top[:, r]
-                sel = todo & (vals[np.arange(len(Dm)), cand] >= vm - tol)
-                if not sel.any():
-                    continue
-                A = C[act[cand[sel]]]
-                with np.errstate(all="ignore"):
-                    try:
-                        l = np.linalg.solve(np.swapaxes(A, -1, -2), Dm[sel][..., None])[..., 0]
-                    except np.linalg.LinAlgError:
-                        l = np.stack([np.linalg.lstsq(a.T, d, rcond=None)[0] for a, d in zip(A, Dm[sel])])
-                ok = np.all(np.isfinite(l), axis=1) & np.all(l >= -1e-12, axis=1)
-                ok &= np.abs(np.einsum("tl,tli->ti", np.nan_to_num(l), A) - Dm[sel]).max(axis=1) <= 1e-9
-                idx = s0 + np.nonzero(sel)[0][ok]
-                cols[m, idx], lam[m, idx], done[m, idx] = act[cand[sel]][ok], np.maximum(l[ok], 0), True
-    return cols, lam, ~done, vmax
+            else:
+                out.append([k])
+        return out
+
+    def grouped(self, C, groups, box):
+        """One step back for each group of modes with (nearly) the same F:
+        rows ``F_g' c_j`` (G, K, n) of the representative and the worst
+        input term over the group (G, K), ``max_k max_w c' G_k w +
+        |(F_k - F_g)' c|' box`` (the difference of the F's on a state in
+        the box ``|z| <= box``: exact for the representative, a bound for
+        the others)."""
+        b = self.b(C)
+        D = np.einsum("kj,mji->mki", C, self.F[[g[0] for g in groups]])
+        bg = np.array([np.max([b[k] + np.abs(C @ (self.F[k] - self.F[g[0]])) @ box for k in g], axis=0)
+                       for g in groups])
+        return D, bg
+
+
+class _Hull:
+    """The vertices of ``T = {z : C z <= h}`` (the origin inside), each with
+    the n rows that define it and its n neighbours along T's edges: the
+    facets of the hull of the dual points ``c_j / h_j`` (qhull,
+    triangulated: a vertex on more than n rows appears once per simplex).
+
+    V (F, n) vertices; act (F, n) their rows; nbr (F, n): ``nbr[f, i]``
+    is the vertex reached from f by leaving row ``act[f, i]``; first (K,)
+    a vertex on row j (-1 if the row is redundant)."""
+
+    def __init__(self, C, h):
+        from scipy.spatial import ConvexHull
+
+        hull = ConvexHull(C / h[:, None], qhull_options="Qt")
+        eq = hull.equations
+        self.V = eq[:, :-1] / -eq[:, -1:]
+        self.act = np.asarray(hull.simplices, dtype=int)
+        self.nbr = np.asarray(hull.neighbors, dtype=int)
+        if not (np.all(np.isfinite(self.V)) and np.all(self.nbr >= 0)):
+            raise ArithmeticError("the template polytope is not bounded")
+        self.first = np.full(len(C), -1)
+        f = np.repeat(np.arange(len(self.act)), C.shape[1])
+        self.first[self.act.ravel()[::-1]] = f[::-1]
+        # per vertex inv(C[act]') once: a multiplier is then one product
+        self.inv_t = _inv_t(C[self.act])
+
+    def start(self, D: np.ndarray) -> np.ndarray:
+        """A maximising vertex (K,) of each direction of D (K, n), by brute force."""
+        return np.argmax(D @ self.V.T, axis=1) if len(D) else np.zeros(0, int)
+
+    def row_starts(self, C: np.ndarray) -> np.ndarray:
+        """Per row of the template a vertex on it (a maximiser of the row)."""
+        f = self.first.copy()
+        miss = f < 0
+        if miss.any():          # a redundant row: from a vertex of the closest row on the hull
+            on = np.nonzero(~miss)[0]
+            f[miss] = f[on[np.argmax(C[miss] @ C[on].T, axis=1)]]
+        return f
+
+
+def _inv_t(A):
+    """``inv(A')`` for the stacked (F, n, n) A (NaN where A is singular)."""
+    At = np.swapaxes(A, -1, -2)
+    with np.errstate(all="ignore"):
+        try:
+            return np.linalg.inv(At)
+        except np.linalg.LinAlgError:
+            out = np.full(A.shape, np.nan)
+            for t, a in enumerate(At):
+                try:
+                    out[t] = np.linalg.inv(a)
+                except np.linalg.LinAlgError:
+                    pass
+            return out
+
+
+def _walk(C, hull: _Hull, D, f0, max_pivots: int = 400):
+    """Dual certificates for ``max_{z in T} d' z`` for the rows of D (K, n):
+    the simplex method on T's vertex graph, from the vertices f0 (K,).
+    At a vertex, ``d = C[act]' l``; ``l >= 0`` proves it maximal, else the
+    walk leaves the row of the most negative multiplier (the edge along
+    which ``d' z`` grows). Returns ``(cols (K, n), lam (K, n) >= 0, f (K,),
+    ok (K,))``; ``ok`` False: no certificate within ``max_pivots`` (a
+    degenerate cycle) or a singular vertex."""
+    K, n = D.shape
+    f = np.array(f0, dtype=int)
+    lam, ok = np.zeros((K, n)), np.zeros(K, bool)
+    todo = np.arange(K)
+    with np.errstate(all="ignore"):
+        for _ in range(max_pivots):
+            if not len(todo):
+                break
+            l = np.einsum("kij,kj->ki", hull.inv_t[f[todo]], D[todo])
+            fin = np.isfinite(l).all(axis=1)
+            i = np.argmin(l, axis=1)
+            lmin = l[np.arange(len(todo)), i]
+            neg = fin & (lmin < -1e-12 * np.abs(l).max(axis=1))
+            done = fin & ~neg
+            lam[todo[done]], ok[todo[done]] = l[done], True
+            todo, i = todo[neg], i[neg]
+            f[todo] = hull.nbr[f[todo], i]
+        cols = hull.act[f]
+        # one step of iterative refinement (ill-conditioned vertices), then >= 0
+        lam = lam + np.einsum("kij,kj->ki", hull.inv_t[f], D - np.einsum("kl,kli->ki", lam, C[cols]))
+        lam = np.where(ok[:, None] & np.isfinite(lam), np.maximum(lam, 0.0), 0.0)
+    res = np.abs(np.einsum("kl,kli->ki", lam, C[cols]) - D).max(axis=1)
+    ok &= res <= 1e-9 * np.maximum(np.abs(D).max(axis=1), 1e-300)
+    return cols, lam, f, ok
+
+
+def _certificates(C, h, hull: _Hull, D, f0):
+    """:func:`_walk`, with an LP for the rows it leaves without a
+    certificate. Returns ``(cols, lam, f)``; ArithmeticError if an LP fails."""
+    cols, lam, f, ok = _walk(C, hull, D, f0)
+    for j in np.nonzero(~ok)[0]:
+        got = _lp_certificate(C, h, D[j], C.shape[1])
+        if got is None:
+            raise ArithmeticError("no dual certificate for a template row")
+        cols[j], lam[j] = got
+    return cols, lam, f
 
 
 def _lp_certificate(C, h, d, n):
@@ -222,18 +309,63 @@ def _lp_certificate(C, h, d, n):
     return idx, np.maximum(r.x[idx], 0)
 
 
-def _fill_missing(C, h, D, cols, lam, missing) -> bool:
-    for m, j in zip(*np.nonzero(missing)):
-        got = _lp_certificate(C, h, D[m, j], C.shape[1])
-        if got is None:
-            return False
-        cols[m, j], lam[m, j] = got
-    return True
+def _images_certificates(sys_, C, h, hull: _Hull, D):
+    """Certificates (M, K, n) for the rows ``F_k' c_j`` of D (M, K, n),
+    each walk starting on row j."""
+    M, K, n = D.shape
+    cols, lam, _ = _certificates(C, h, hull, D.reshape(-1, n), np.tile(hull.row_starts(C), M))
+    return cols.reshape(M, K, n), lam.reshape(M, K, n)
 
 
-def _least_fixpoint(b, cols, lam, h0, delta):
-    """Least ``h >= h0`` with ``h >= b_k + delta + Lam_k h`` for every mode
-    (an LP: the sum of h is minimal at the least fixpoint); None if none."""
+def _least_fixpoint(b, cols, lam, h0, delta, sig=None, max_iter: int = 200):
+    """Least ``h >= h0`` with ``h >= b_k + delta + Lam_k h`` for every mode,
+    by Howard's policy iteration on the max: a policy chooses per row
+    ``h0`` (0) or a mode k (k + 1); its values solve one sparse linear
+    system and lie below every fixpoint when its ``Lam`` is a contraction;
+    improving the policy raises them to the least fixpoint. ``sig`` (K,):
+    a starting policy (the last one found). Falls back to the LP
+    (:func:`_least_fixpoint_lp`) on a policy that is not a contraction.
+    Returns ``(h or None, sig)``."""
+    from scipy import sparse
+    from scipy.sparse.linalg import spsolve
+
+    M, K, n = lam.shape
+    ar = np.arange(K)
+    rows = np.repeat(ar, n)
+    L = [sparse.csr_matrix((lam[k].ravel(), (rows, cols[k].ravel())), shape=(K, K)) for k in range(M)]
+    bb = b + delta
+
+    def values(sig):
+        sel = np.nonzero(sig > 0)[0]
+        m = sig[sel] - 1
+        A = sparse.eye(K, format="csr") - sparse.csr_matrix(
+            (lam[m, sel].ravel(), (np.repeat(sel, n), cols[m, sel].ravel())), shape=(K, K))
+        with np.errstate(all="ignore"):
+            return spsolve(A.tocsc(), np.where(sig > 0, bb[np.maximum(sig - 1, 0), ar], h0))
+
+    if sig is None:
+        sig, h = np.zeros(K, int), np.array(h0, float)
+    else:
+        h = values(sig)
+        if not np.all(np.isfinite(h)):
+            sig, h = np.zeros(K, int), np.array(h0, float)
+    for _ in range(max_iter):
+        cand = np.vstack([h0[None]] + [bb[k] + L[k] @ h for k in range(M)])      # (M + 1, K)
+        new = np.argmax(cand, axis=0)
+        better = cand[new, ar] > cand[sig, ar] + 1e-12 * np.abs(cand[sig, ar])
+        if not better.any():
+            return h, sig
+        sig = np.where(better, new, sig)
+        hn = values(sig)
+        if not (np.all(np.isfinite(hn)) and np.all(hn >= h - 1e-9 * np.abs(h))):
+            break          # a policy that is not a contraction: the LP decides
+        h = hn
+    return _least_fixpoint_lp(b, cols, lam, h0, delta), None
+
+
+def _least_fixpoint_lp(b, cols, lam, h0, delta):
+    """The least fixpoint of :func:`_least_fixpoint` as an LP (the sum of h
+    is minimal at the least fixpoint); None if none."""
     from scipy import sparse
     from scipy.optimize import linprog
 
@@ -246,25 +378,27 @@ def _least_fixpoint(b, cols, lam, h0, delta):
     return r.x if r.status == 0 and np.all(np.isfinite(r.x)) else None
 
 
-def _policy_iteration(sys_, C, h, max_iter: int, delta: float, watch):
+def _policy_iteration(sys_, C, h, max_iter: int, delta: float, box_rows, tol: float = 1e-3):
     """Policy iteration from ``h`` (K,); returns the smallest invariant ``h``
-    found (or None). Stops when the rows ``watch`` (the box) settle."""
+    found (or None). Stops when the rows of the box settle (relative change
+    below ``tol``; each iterate is invariant, stopping early only leaves T
+    a little larger)."""
     h0 = np.max(C @ sys_.z0.T, axis=1)
     b, D = sys_.b(C), sys_.images(C)
-    best = None
+    watch = box_rows.ravel()
+    best, sig = None, None
     for _ in range(max_iter):
-        V, act = _vertices(C, h)
-        cols, lam, missing, vmax = _policy(C, V, act, D)
-        invariant = bool(np.all(np.max(b + vmax, axis=0) <= h)) and bool(np.all(h >= h0))
+        hull = _Hull(C, h)
+        cols, lam = _images_certificates(sys_, C, h, hull, D)
+        up = b + _dual_value(C, h, _box(h, box_rows), D, cols, lam)
+        invariant = bool(np.all(np.max(up, axis=0) <= h)) and bool(np.all(h >= h0))
         if invariant:
             prev = best
             best = h.copy() if best is None else np.minimum(best, h)
             # converged when the box rows (the bounds) stop moving
-            if prev is not None and np.all(best[watch] >= prev[watch] * (1 - 1e-6)):
+            if prev is not None and np.all(best[watch] >= prev[watch] * (1 - tol)):
                 break
-        if not _fill_missing(C, h, D, cols, lam, missing):
-            break
-        hn = _least_fixpoint(b, cols, lam, h0, delta)
+        hn, sig = _least_fixpoint(b, cols, lam, h0, delta, sig)
         if hn is None or not np.all(hn > 0):
             break
         h = np.minimum(h, hn) if invariant else hn
@@ -275,16 +409,19 @@ def verify(sys_: _Scaled, C: np.ndarray, h: np.ndarray, box_rows: np.ndarray) ->
     """Independent check that ``T = {z : C z <= h}`` holds the start and is
     invariant. Returns the smallest slack ``h - (b + lam' h + |r|' box)``
     over rows and modes (must be > 0), None if the check cannot be made.
-    ``box_rows`` (2, n): the rows of ``+e_i`` and ``-e_i`` (the box of T)."""
+    ``box_rows`` (2, n): the rows of ``+e_i`` and ``-e_i`` (the box of T).
+    The multipliers are found afresh (:func:`_walk` on T's own vertices, LP
+    where it finds none); whatever finds them, the inequality is what proves
+    invariance, evaluated here."""
     if not np.all(C @ sys_.z0.T <= h[:, None]):
         return None
     try:
-        V, act = _vertices(C, h)
-    except Exception:          # qhull: no valid polytope, nothing proven
+        hull = _Hull(C, h)
+        D = sys_.images(C)
+        cols, lam = _images_certificates(sys_, C, h, hull, D)
+    except Exception:          # qhull / LP: no valid polytope, nothing proven
         return None
-    D = sys_.images(C)
-    cols, lam, missing, _ = _policy(C, V, act, D)
-    if not _fill_missing(C, h, D, cols, lam, missing):
+    if not np.all(lam >= 0):
         return None
     up = sys_.b(C) + _dual_value(C, h, _box(h, box_rows), D, cols, lam)
     return float(np.min(h[None, :] - up))
@@ -303,51 +440,39 @@ def _dual_value(C, h, box, D, cols, lam):
     return np.einsum("...l,...l->...", lam, h[cols]) + np.abs(res) @ box
 
 
-def _support_T(C, h, box, V, act, D, work: set):
+def _support_T(C, h, box, hull: _Hull, D, f0):
     """Certified upper bounds (K,) of ``max_{z in T} d' z`` for the rows of D
-    (K, n). Dual multipliers come from a maximising vertex, looked for first
-    among the vertices ``work`` (indices into V; a lookahead's costates use a
-    few dozen of the tens of thousands), then among all (which adds the new
-    maximisers to ``work``), then by LP. The bound itself is
-    :func:`_dual_value` (no trust in qhull's vertices)."""
-    sub = np.fromiter(sorted(work), int, len(work)) if work else np.zeros(0, int)
-    if len(sub):
-        cols, lam, missing, _ = _policy(C, V[sub], act[sub], D[None])
-        cols, lam, miss = cols[0], lam[0], missing[0]
-    else:
-        cols, lam = np.zeros(D.shape, int), np.zeros(D.shape)
-        miss = np.ones(len(D), bool)
-    if miss.any():
-        Dm = D[miss]
-        vals = Dm @ V.T
-        vm = vals.max(axis=1)
-        tol = 1e-9 * max(1.0, float(np.abs(vm).max()))
-        work.update(np.nonzero(vals >= vm[:, None] - tol)[1].tolist())
-        c2, l2, m2, _ = _policy(C, V, act, Dm[None])
-        if not _fill_missing(C, h, Dm[None], c2, l2, m2):
-            raise ArithmeticError("no dual certificate for a lookahead costate")
-        cols[miss], lam[miss] = c2[0], l2[0]
-    return _dual_value(C, h, box, D, cols, lam)
+    (K, n), and the maximising vertices (K,): walks from the vertices f0
+    (:func:`_certificates`); the bound itself is :func:`_dual_value` (no
+    trust in qhull's vertices)."""
+    cols, lam, f = _certificates(C, h, hull, D, f0)
+    return _dual_value(C, h, box, D, cols, lam), f
 
 
-def _policy_witnesses(sys_: _Scaled, V, N: int) -> np.ndarray:
+def _policy_witnesses(sys_: _Scaled, C, hull: _Hull, N: int) -> np.ndarray:
     """``max |x_i|`` [degC] (n,) that real sequences reach: backward from
     ``+-x_i``, each step the mode whose image T bounds worst
-    (``max_w c' G_k w + max_V (F_k' c)' z``), inputs at the maximising
+    (``max_w c' G_k w + max_T (F_k' c)' z``), inputs at the maximising
     corner, best start; N steps."""
-    n, rows = sys_.n, np.arange(2 * sys_.n)
+    n, M, rows = sys_.n, sys_.M, np.arange(2 * sys_.n)
     c, val = np.vstack([np.diag(sys_.s), -np.diag(sys_.s)]), np.zeros(2 * n)
+    f = np.tile(hull.start(c), M)
     for _ in range(N):
         Dm, bm = sys_.images(c), sys_.b(c)
-        k = np.argmax(bm + np.max(Dm @ V.T, axis=2), axis=0)
+        # each mode's walk starts where that mode's ended one step before;
+        # the support only steers the choice (the values are exact sums)
+        D = Dm.reshape(-1, n)
+        f = _walk(C, hull, D, f)[2]
+        u = np.einsum("ki,ki->k", D, hull.V[f])
+        k = np.argmax(bm + u.reshape(M, -1), axis=0)
         val += bm[k, rows]
         c = Dm[k, rows]
     val += np.max(c @ sys_.z0.T, axis=1)
     return np.maximum(val[:n], val[n:])
 
 
-def lookahead(sys_: _Scaled, C, h, box_rows, c0, expansions: int = 100000, batch: int = 1000,
-              stop_at: float = -np.inf, vertices=None) -> float:
+def lookahead(sys_: _Scaled, C, h, box_rows, c0, expansions: int = 100000, batch: int = 2000,
+              stop_at: float = -np.inf, hull: _Hull | None = None) -> float:
     """A guaranteed ``max c0' z`` over every reachable state, at most the
     support of the verified invariant T and usually tighter.
 
@@ -355,32 +480,60 @@ def lookahead(sys_: _Scaled, C, h, box_rows, c0, expansions: int = 100000, batch
     j modes, with ``x_{t-j}`` in T (T holds the start and is invariant). Over
     the tree of backward mode sequences (costates ``c' = F_k' c``, value so
     far ``A += max_w c' G_k w``), a node bounds all sequences through it by
-    ``A + max_T c`` (certified, :func:`_support_T`) and, for the states of
-    exactly that length, by ``A + max_start c``. Best-first: the ``batch``
-    leaves with the largest bound are expanded into their M children, until
-    ``expansions`` nodes are expanded or the bound is <= ``stop_at``. Returns
-    the max over the leaves' bounds and every node's start value.
+    ``A + max_T c`` (certified, :func:`_support_T`; the walk for a child
+    starts at its parent's maximiser) and, for the states of exactly that
+    length, by ``A + max_start c``. Best-first: the ``batch`` leaves with
+    the largest bound are expanded into their children, one per group of
+    modes with the same F (:meth:`_Scaled.grouped`: a mode that only
+    switches an input off adds no branch), until ``expansions`` nodes are
+    expanded or the bound is <= ``stop_at``.
+    Returns the max over the leaves' bounds and every node's start value.
 
     c0 : (n,) direction in z coordinates; the result is in the units of
-    ``c0' z`` (degC for ``c0 = +-s_i e_i``); vertices : ``_vertices(C, h)``
-    if already computed."""
-    V, act = _vertices(C, h) if vertices is None else vertices
-    box, n, work = _box(h, box_rows), len(c0), set()
-    A, Cs = np.zeros(1), np.asarray(c0, float)[None]
-    U = _support_T(C, h, box, V, act, Cs, work)
-    start, done = float(np.max(Cs @ sys_.z0.T)), 0
-    while done < expansions and U.max() > stop_at:
-        k = min(batch, len(U))
-        top = np.argpartition(-U, k - 1)[:k]
-        rest = np.ones(len(U), bool)
-        rest[top] = False
-        A2 = (A[top][None, :] + sys_.b(Cs[top])).ravel()      # (M * k,) mode-major
-        C2 = sys_.images(Cs[top]).reshape(-1, n)
-        U2 = A2 + _support_T(C, h, box, V, act, C2, work)
+    ``c0' z`` (degC for ``c0 = +-s_i e_i``); hull : ``_Hull(C, h)`` if
+    already computed."""
+    hull = _Hull(C, h) if hull is None else hull
+    box, n = _box(h, box_rows), len(c0)
+    groups = sys_.groups()
+    M = len(groups)          # children per node: one per group of modes with the same F
+    # the tree in preallocated arrays; an expanded node's U is -inf (no leaf)
+    cap = 1 + M * (expansions + batch)
+    A, Cs, U, fs = np.zeros(cap), np.zeros((cap, n)), np.full(cap, -np.inf), np.zeros(cap, int)
+    Cs[0] = c0
+    U[:1], fs[:1] = _support_T(C, h, box, hull, Cs[:1], hull.start(Cs[:1]))
+    start, done, size = float(np.max(Cs[:1] @ sys_.z0.T)), 0, 1
+    while done < expansions and U[:size].max() > stop_at:
+        k = min(batch, max(1, size // 4))      # best-first from the root on, not level by level
+        top = np.argpartition(-U[:size], k - 1)[:k]
+        top = top[U[top] > -np.inf]
+        D2, b2 = sys_.grouped(Cs[top], groups, box)
+        A2 = (A[top][None, :] + b2).ravel()                   # (M * k,) group-major
+        C2 = D2.reshape(-1, n)
+        u2, f2 = _support_T(C, h, box, hull, C2, np.tile(fs[top], M))
         start = max(start, float(np.max(A2 + np.max(C2 @ sys_.z0.T, axis=1))))
-        A, Cs, U = np.concatenate([A[rest], A2]), np.vstack([Cs[rest], C2]), np.concatenate([U[rest], U2])
-        done += k
-    return max(float(U.max()), start)
+        new = slice(size, size + len(A2))
+        A[new], Cs[new], U[new], fs[new] = A2, C2, A2 + u2, f2
+        U[top] = -np.inf
+        size += len(A2)
+        done += len(top)
+    return max(float(U[:size].max()), start)
+
+
+class _Stages:
+    """Progress: one line per finished stage on stderr, once the bound has
+    been running for more than ``after`` seconds (silent when it is quick
+    or ``out`` is None)."""
+
+    def __init__(self, out=sys.stderr, after: float = 1.0):
+        self.out, self.after = out, after
+        self.t0 = self.t = time.perf_counter()
+
+    def __call__(self, what: str) -> None:
+        now = time.perf_counter()
+        if self.out is not None and now - self.t0 > self.after:
+            print(f"pydesign: polytope state bound: {what} ({now - self.t:.1f} s; {now - self.t0:.1f} s so far)",
+                  file=self.out, flush=True)
+        self.t = now
 
 
 def _unit_rows(C, decimals: int = 7):
@@ -393,7 +546,8 @@ def _unit_rows(C, decimals: int = 7):
 
 def polytope_bound(F, G, lo, hi, y_lo: float, y_hi: float, X_prior: np.ndarray,
                    n_random: int = 100, every: int = 5, max_iter: int = 25,
-                   expansions: int = 100000, seed: int = 0) -> PolytopeBound | None:
+                   expansions: int = 100000, seed: int = 0, witnesses: bool = True,
+                   decay: float = 1e-3, progress=sys.stderr) -> PolytopeBound | None:
     """Guaranteed ``max |x_i|`` [degC] (n,) from a verified invariant
     template polytope tightened by a lookahead (module docstring), or None
     if none verifies.
@@ -401,17 +555,25 @@ def polytope_bound(F, G, lo, hi, y_lo: float, y_hi: float, X_prior: np.ndarray,
     X_prior : (n,) any valid bound (sets the scaling only). n_random :
     random template directions besides ``+-e_i``; every : costate sampling
     step along the worst sequences; max_iter : policy iterations;
-    expansions : lookahead nodes per state and sign (:func:`lookahead`).
+    expansions : lookahead nodes per state and sign (:func:`lookahead`);
+    witnesses : also follow the mode policy the final T finds worst
+    (:func:`_policy_witnesses`: a better ``reached``, ~1 s; the bound does
+    not depend on it); decay : the worst-case sequences (witnesses and
+    template) run until the slowest mode has decayed to this (fuser: 1e-3,
+    1,714 steps, 3,346 rows: a tighter bound than 1e-4 at 3/4 of the cost;
+    1e-2 is too coarse a template); progress : a text stream for one line
+    per stage when it takes more than a second (None: silent).
     Deterministic (seeded)."""
     from scipy.spatial import ConvexHull
 
     n = F.shape[1]
+    stage = _Stages(progress)
     s = 2.0 ** np.round(np.log2(np.maximum(np.asarray(X_prior, float), 1e-300)))
     sys_ = _Scaled(F, G, lo, hi, y_lo, y_hi, s)
     r = max(float(np.max(np.abs(np.linalg.eigvals(f)))) for f in F)
     if not r < 1:
         return None
-    N = int(min(20000, max(200, np.ceil(np.log(1e-4) / np.log(r)))))
+    N = int(min(20000, max(200, np.ceil(np.log(decay) / np.log(r)))))
     rng = np.random.default_rng(seed)
     U = rng.normal(size=(n_random, n))
     axes = np.vstack([np.eye(n), -np.eye(n)])
@@ -419,6 +581,7 @@ def polytope_bound(F, G, lo, hi, y_lo: float, y_hi: float, X_prior: np.ndarray,
     dirs /= np.linalg.norm(dirs, axis=1)[:, None]
     val, sig, y0, x_end = worst_cases(F, G, lo, hi, y_lo, y_hi, dirs, N)
     reached = np.maximum(val[:n], val[n:2 * n])
+    stage(f"worst-case sequences for {len(dirs)} directions, {N} steps")
     Z = np.vstack([x_end / s, sys_.z0])
     FT = np.transpose(sys_.F, (0, 2, 1))
 
@@ -436,14 +599,18 @@ def polytope_bound(F, G, lo, hi, y_lo: float, y_hi: float, X_prior: np.ndarray,
         C = _unit_rows(np.vstack([axes, hull, orbit(axes, sig[:2 * n])]))
         h = np.max(C @ Z.T, axis=1)
         h = h * (1 + 1e-3 * rng.random(len(h)))       # generic: no degenerate start vertices
-        h = _policy_iteration(sys_, C, h, max_iter, 1e-6, box_rows.ravel())
+        h = _policy_iteration(sys_, C, h, max_iter, 1e-6, box_rows)
+        stage(f"invariant polytope, {len(C)} rows (policy iteration)")
         if h is None:
             return None
         margin = verify(sys_, C, h, box_rows)
+        stage(f"independent check (margin {margin:.3g})" if margin is not None else "independent check failed")
         if margin is None or not margin > 0:
             return None
-        vertices = _vertices(C, h)
-        reached = np.maximum(reached, _policy_witnesses(sys_, vertices[0], N))
+        hull = _Hull(C, h)
+        if witnesses:
+            reached = np.maximum(reached, _policy_witnesses(sys_, C, hull, N))
+            stage("witness sequences of the polytope's policy")
         box = _box(h, box_rows) * s
         bound = np.empty(n)
         for i in range(n):
@@ -452,9 +619,9 @@ def polytope_bound(F, G, lo, hi, y_lo: float, y_hi: float, X_prior: np.ndarray,
             for _, sgn in sorted([(h[box_rows[0, i]], 1), (h[box_rows[1, i]], -1)], reverse=True):
                 c0 = np.zeros(n)
                 c0[i] = sgn * s[i]                 # +-x_i in z coordinates: values in degC
-                got = max(got, lookahead(sys_, C, h, box_rows, c0, expansions, stop_at=got,
-                                         vertices=vertices))
+                got = max(got, lookahead(sys_, C, h, box_rows, c0, expansions, stop_at=got, hull=hull))
             bound[i] = got
+            stage(f"lookahead, state {i + 1} of {n}")
     except Exception:          # qhull precision / LP trouble: no polytope, the caller keeps its bound
         return None
     bound = bound * (1 + 1e-9)
