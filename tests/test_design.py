@@ -377,7 +377,7 @@ def test_unobservable_mode_raises():
          [[-1.0, 0.0, 0.0], [0.0, -0.001, 0.0], [0.2, 0.0, -0.2]]]
     B = [[[1.0], [0.0], [0.0]]] * 2
     sd = discretize(make_model(A, B, [[0.0, 0.0, 1.0]], 0.1, ("good", "broken")))
-    with pytest.raises(DesignError, match="mode 'broken' is unobservable"):
+    with pytest.raises(DesignError, match="mode .broken. is unobservable.*outside region"):
         design(sd, ellipse(1.0, 0.5, 1.0))
 
 
@@ -535,3 +535,92 @@ def test_h2_spec_fields():
     ok = _spec.parse(bad.replace('objective = "h2"', 'objective = "h2"\nprocess_noise = '
                                  '[0.02, 0.01, 0.005, 0.001]\nsensor_noise = 0.3'))
     assert ok.design.objective == "h2" and ok.design.sensor_noise == 0.3
+
+
+# -------------------------------------------------------------- scale
+from pydesign.core import design as _design_mod  # noqa: E402
+
+
+def test_structured_solver_chain_n10_verified():
+    """n = 10 goes through the structured barrier solver (not cvxpy); the
+    result passes the same independent verification."""
+    sd = discretize(rc_chain(seed=4, N=9, M=3))
+    ev = np.concatenate([np.linalg.eigvals(a) for a in sd.model.A])
+    lo, hi = 1.2 * np.max(-ev.real), 1.3 * np.min(-ev.real)
+    reg = ellipse(0.5 * (lo + hi), 0.5 * (lo - hi), 0.5 * (lo - hi))
+    assert sd.model.n_states >= _design_mod.STRUCTURED_MIN_STATES
+    t0 = time.perf_counter()
+    d = design(sd, reg, objective="feasibility")
+    dt = time.perf_counter() - t0
+    _assert_discrete_ok(sd, d, reg)
+    assert "phase I" in d.solver["status"]
+    assert dt < 30.0, f"n=10 structured design took {dt:.1f} s"
+
+
+def test_structured_hessian_matches_finite_differences():
+    from pydesign.core import sdp
+
+    rng = np.random.default_rng(0)
+    n, N = 3, 7
+    pr = sdp.Problem()
+    pr.sym_group("P", n); pr.sym_group("R", n); pr.vec_group("Y", n); pr.vec_group("m", 1)
+
+    def terms(k):
+        out = []
+        for _ in range(k):
+            G, H = rng.standard_normal((N, n)), rng.standard_normal((N, n))
+            out += [(G, H), (H, G)]
+        return out
+    U, V = rng.standard_normal((n, N, 2)), rng.standard_normal((n, N, 2))
+    U2, V2 = rng.standard_normal((1, N, 3)), rng.standard_normal((1, N, 3))
+    pr.add(sdp.Lmi(N, 50 * np.eye(N), sym={"P": terms(2), "R": terms(1)},
+                   vec={"Y": (U, V), "m": (U2, V2)}))
+    pr.add(sdp.Lmi(N, 50 * np.eye(N), sym={"R": terms(1), "P": terms(1)}, vec={"m": (U2, V2)}))
+    x, c, eps = 0.1 * rng.standard_normal(pr.nx), np.zeros(pr.nx), 1e-6
+    _, g, H = pr._newton(x, c, 1.0)
+    E = np.eye(pr.nx)
+    gn = np.array([(pr._value(x + eps * e, c, 1.0) - pr._value(x - eps * e, c, 1.0)) / (2 * eps)
+                   for e in E])
+    Hn = np.array([(pr._newton(x + eps * e, c, 1.0)[1] - pr._newton(x - eps * e, c, 1.0)[1])
+                   / (2 * eps) for e in E])
+    assert np.max(np.abs(g - gn)) < 1e-6 * np.max(np.abs(g))
+    assert np.max(np.abs(H - Hn)) < 1e-6 * np.max(np.abs(H))
+
+
+def test_detectable_mode_is_kept_and_certified():
+    """An unobservable but stable eigenvalue inside the region is kept as it
+    is (warning); the design is still verified with one common P."""
+    A = [[[-1.0, 1.0, 0.0], [0.5, -1.5, 0.0], [0.2, 0.0, -0.2]],
+         [[-1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.2, 0.0, -0.2]]]   # x1 unobservable in 'loose'
+    B = [[[1.0], [0.0], [0.0]]] * 2
+    sd = discretize(make_model(A, B, [[0.0, 0.0, 1.0]], 0.1, ("good", "loose")))
+    reg = ellipse(1.0, 0.8, 1.0)
+    d = design(sd, reg)
+    _assert_discrete_ok(sd, d, reg)
+    assert any("mode 'loose' is unobservable" in w and "kept as it is" in w for w in d.warnings)
+    # ... and refused when it lies outside the region or is unstable
+    with pytest.raises(DesignError, match="lies outside region"):
+        design(sd, ellipse(3.0, 1.0, 1.0))
+    A2 = [A[0], [[-1.0, 0.0, 0.0], [0.0, 0.01, 0.0], [0.2, 0.0, -0.2]]]
+    sd2 = discretize(make_model(A2, B, [[0.0, 0.0, 1.0]], 0.1, ("good", "bad")))
+    with pytest.raises(DesignError, match="not stable"):
+        design(sd2, reg)
+
+
+def test_spec_size_limits():
+    from pydesign.core import spec as _spec
+
+    def text(nodes, modes):
+        names = [f"n{i}" for i in range(nodes)]
+        cpl = ", ".join(f'{{ a = "n{i}", b = "n{i + 1}", g = 1.0 }}' for i in range(nodes - 1))
+        md = "".join(f'\n[[modes]]\nname = "m{k}"\n' for k in range(modes))
+        return (f'Ts = 0.1\n[thermal]\nnodes = {names!r}\nC = {[1.0] * nodes}\n'
+                f'loss = {[0.1] * nodes}\ncouplings = [{cpl}]\n'
+                f'heaters = [{{ name = "h", node = "n0", max = 10.0 }}]\n'
+                f'[sensor]\nT = 2.0\n[region]\ntype = "ellipse"\nc = 1.0\nra = 0.5\nrb = 0.5\n'
+                + md).replace("'", '"')
+    assert len(_spec.parse(text(39, 16)).thermal.nodes) == 39      # 40 states, 16 modes
+    with pytest.raises(DesignError, match="thermal.nodes"):
+        _spec.parse(text(40, 2))
+    with pytest.raises(DesignError, match="modes"):
+        _spec.parse(text(3, 17))

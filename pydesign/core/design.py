@@ -666,35 +666,59 @@ _UNIT_DISK = disk(0.0, 1.0, plane="z")
 
 
 # ------------------------------------------------------------- diagnostics
-def _unobservable(A: np.ndarray, C: np.ndarray, tol: float = OBS_TOL):
-    """PBH test: the eigenvalue ``lam`` of ``A`` with the smallest
-    ``sigma_min([A - lam I; C])`` if that is ``<= tol (|A| + |C|)``, else None."""
+def _unobservable_all(A: np.ndarray, C: np.ndarray, tol: float = OBS_TOL) -> list:
+    """PBH test: every eigenvalue ``lam`` of ``A`` with
+    ``sigma_min([A - lam I; C]) <= tol (|A| + |C|)``, as ``(lam, sigma)``."""
     n = A.shape[0]
-    scale = np.linalg.norm(A, 2) + np.linalg.norm(C, 2)
-    worst = None
+    scale = max(np.linalg.norm(A, 2) + np.linalg.norm(C, 2), np.finfo(float).tiny)
+    out = []
     for lam in np.linalg.eigvals(A):
         s = np.linalg.svd(np.vstack([A - lam * np.eye(n), C]), compute_uv=False)[-1]
-        if worst is None or s < worst[1]:
-            worst = (lam, s)
-    if worst is not None and worst[1] <= tol * max(scale, np.finfo(float).tiny):
-        return worst
-    return None
+        if s <= tol * scale:
+            out.append((lam, s))
+    return out
 
 
-def _check_observable(sampled: SampledModel) -> None:
+def _unobservable(A: np.ndarray, C: np.ndarray, tol: float = OBS_TOL):
+    """The worst ``(lam, sigma)`` of ``_unobservable_all``, or None."""
+    bad = _unobservable_all(A, C, tol)
+    return min(bad, key=lambda b: b[1]) if bad else None
+
+
+def _check_observable(sampled: SampledModel, region: Region | None = None) -> list:
+    """Detectability, mode by mode. A (numerically) unobservable eigenvalue
+    cannot be moved by any gain, so it is a closed-loop eigenvalue as it is:
+    it is accepted (a warning is returned) when it is stable and lies in the
+    region (the s-region for ``A``; for the sampled ``(Phi - I)/Ts`` its
+    image ``1 + Ts lam`` must be inside the unit circle), which the region
+    LMIs and the verification then certify like every other eigenvalue;
+    otherwise DesignError (one line). Returns the list of warnings."""
     mdl = sampled.model
+    warns = []
     for k, name in enumerate(mdl.mode_names):
         # the sampled mode is tested as (Phi - I)/Ts = A Psi/Ts: same scale as A
         delta = mdl.A[k] @ sampled.Psi[k] / mdl.Ts
         for mat, what, unit in ((mdl.A[k], "A", " rad/s"), (delta, "(Phi - I)/Ts (sampled)",
                                                               " rad/s")):
-            bad = _unobservable(mat, mdl.C)
-            if bad is not None:
-                lam, s = bad
-                raise DesignError(
-                    f"mode {name!r} is unobservable from the sensor: eigenvalue "
-                    f"{_fmt_c(lam)}{unit} of {what} has PBH margin {s:.2g}; "
-                    f"connect that part of the model to the sensor state (or change Ts)")
+            for lam, s in _unobservable_all(mat, mdl.C):
+                if what == "A":
+                    stable = lam.real < 0
+                    inside = region is not None and bool(region.contains(lam))
+                else:
+                    stable = abs(1.0 + mdl.Ts * lam) < 1.0
+                    inside = True        # the s-plane test above decides
+                head = (f"mode {name!r} is unobservable from the sensor: eigenvalue "
+                        f"{_fmt_c(lam)}{unit} of {what} has PBH margin {s:.2g}")
+                if not stable:
+                    raise DesignError(f"{head} and is not stable (not detectable); connect "
+                                      f"that part of the model to the sensor state (or change Ts)")
+                if not inside:
+                    raise DesignError(f"{head}; no gain can move it and it lies outside region "
+                                      f"{region.label()}: widen the region to contain it or "
+                                      f"connect that part of the model to the sensor state")
+                if what == "A":
+                    warns.append(f"{head}: kept as it is (stable, inside the region; detectable)")
+    return warns
 
 
 def _fmt_c(z) -> str:
@@ -762,7 +786,7 @@ def _diagnose(solve_one, verify_one, names, A, region: Region, plane_note: str,
         return (f"LMI infeasible: region {region.label()} cannot be reached for modes "
                 f"[{', '.join(names[k] for k in alone)}]{plane_note}; slowest plant pole "
                 f"{slow:.3g} rad/s vs region decay {alpha:.3g} rad/s; {_hint(region)}")
-    if M > 2 and M <= 8:
+    if M > 2 and M <= 8 and A.shape[1] < 20:   # pairs: too many solves for large models
         for a in range(M):
             for b in range(a + 1, M):
                 sol = solve_one([a, b])
@@ -784,8 +808,8 @@ def _place(drifts, C, region_lmi: Region, margin, objective, solver, solver_opts
     msgs = []
     wall = 0.0
     for obj in tries:
-        sol = solve_region_lmi(drifts, C, region_lmi, margin, obj, solver, solver_opts,
-                               h2=h2 if obj == "h2" else None)
+        sol = _solve_dispatch(drifts, C, region_lmi, margin, obj, solver, solver_opts,
+                              h2 if obj == "h2" else None)
         wall += sol.solve_time_s
         if not sol.ok:
             msgs.append(f"{obj}: solver {solver} status {sol.status!r}")
@@ -802,14 +826,29 @@ def _place(drifts, C, region_lmi: Region, margin, objective, solver, solver_opts
                     f"{ver.summary()}")
 
     def solve_one(idx):
-        return solve_region_lmi(drifts[idx], C, region_lmi, margin, "feasibility", solver,
-                                solver_opts)
+        return _solve_dispatch(drifts[idx], C, region_lmi, margin, "feasibility", solver,
+                               solver_opts, None)
 
     def verify_one(sol, idx):
         return verify(sol, idx)
 
     raise DesignError(_diagnose(solve_one, verify_one, names, A, region_user, plane_note,
                                 msgs[-1] if msgs else "no solution"))
+
+
+def _solve_dispatch(drifts, C, region_lmi, margin, obj, solver, solver_opts, h2):
+    """cvxpy + ``solver`` up to ``STRUCTURED_MIN_STATES - 1`` states (the
+    shipped examples' exact path); from ``STRUCTURED_MIN_STATES`` states on
+    the structured barrier solver for "feasibility" and "min_gain" (cvxpy's
+    dense KKT blocks take minutes there), falling back to cvxpy if it finds
+    no point. "h2" always goes through cvxpy."""
+    n = drifts.shape[1]
+    if n >= STRUCTURED_MIN_STATES and obj in ("feasibility", "min_gain") and C.shape[0] == 1:
+        sol = solve_region_structured(drifts, C, region_lmi, margin, obj,
+                                      time_limit=STRUCTURED_TIME_LIMIT)
+        if sol.ok or n > 16:   # cvxpy would take minutes and gigabytes there
+            return sol
+    return solve_region_lmi(drifts, C, region_lmi, margin, obj, solver, solver_opts, h2=h2)
 
 
 def _continuous(sampled: SampledModel, region: Region, margin, objective, solver, solver_opts,
@@ -950,15 +989,23 @@ def design(sampled: SampledModel, region: Region, method: str = "discrete",
     Ts, C, M = mdl.Ts, mdl.C, mdl.n_modes
     names = list(mdl.mode_names)
 
-    _check_observable(sampled)
-    warns = list(region_warnings(region)) + _timescale_warnings(sampled, region)
+    obs_warns = _check_observable(sampled, region)
+    warns = list(region_warnings(region)) + _timescale_warnings(sampled, region) + obs_warns
     z_region = z_image(region, Ts)
 
     cont, csol, cwall = None, None, 0.0
+    skip_cont = method == "discrete" and mdl.n_states >= STRUCTURED_MIN_STATES
+    if skip_cont:
+        warns.append(f"continuous design (comparison only) skipped for {mdl.n_states} states "
+                     f"(>= {STRUCTURED_MIN_STATES})")
     try:
+        if skip_cont:
+            raise _Skip()
         cont, csol, cwall = _continuous(sampled, region, margin,
                                         "min_gain" if objective == "h2" else objective, solver,
                                         solver_opts, warns)
+    except _Skip:
+        pass
     except DesignError as e:
         if method == "continuous":
             raise
@@ -981,6 +1028,9 @@ def design(sampled: SampledModel, region: Region, method: str = "discrete",
         P, L = sol.P, sol.L * Ts
         status = sol.status
         bound = None if sol.bound is None else sol.bound * noise[1]
+        if sol.solver == "structured" and ("limit" in status or "stalled" in status):
+            warns.append(f"structured solver: {status}: the gains are verified but not the "
+                         f"smallest")
     else:
         L = np.array([sampled.Psi[k] @ cont.L[k] for k in range(M)])
         P, sigma, status, wall = _solve_lyapunov_bisect(sampled, L, margin, solver, solver_opts)
@@ -1015,3 +1065,175 @@ def design(sampled: SampledModel, region: Region, method: str = "discrete",
                           "objective": objective,
                           "continuous_solve_time_s": float(cwall)},
                   accuracy=acc)
+
+
+# ----------------------------------------------------- structured solver
+class _Skip(Exception):
+    pass
+
+
+#: from this many states on, feasibility / min_gain use the structured solver
+STRUCTURED_MIN_STATES = 9
+#: wall-time cap [s] of one structured solve (min_gain keeps its best
+#: strictly feasible iterate; the status names the gap bound reached)
+STRUCTURED_TIME_LIMIT = 25.0
+#: P <= KAPPA I bounds the structured solver's phase I (the LMIs are
+#: homogeneous in (P, Y): only the ratio to the margin matters)
+KAPPA = 1e6
+#: initial barrier weights (x nu / objective) of the two phases
+TAU0_I, TAU0_II = 1.0, 10.0
+#: min_gain: P <= KAPPA2 lambda_max(P_start) I (inactive at the optimum in
+#: practice; the verified result is what counts)
+KAPPA2 = 100.0
+#: min_gain Newton-step cap of the structured solver: the last iterate is
+#: strictly feasible, so a capped run still gives a verified (if not the
+#: smallest) gain; the status names the gap bound reached
+MAX_NEWTON_II = 300
+
+
+def _region_terms(Lr: np.ndarray, Mr: np.ndarray, D: np.ndarray, C: np.ndarray, sign: float):
+    """``sign * (kron(L, P) + kron(M, X) + kron(M', X'))``, ``X = P D - Y C``,
+    in the structured form of ``sdp.Lmi``: P terms ``[(G, H)]`` and the
+    low-rank factors ``(U, V)`` (n, N, d) of the coordinates of ``Y``."""
+    d, n = Lr.shape[0], D.shape[0]
+    N = d * n
+    J = [np.zeros((N, n)) for _ in range(d)]
+    for a in range(d):
+        J[a][a * n:(a + 1) * n] = np.eye(n)
+    terms = []
+    for a in range(d):
+        H1 = sum(Lr[a, b] * J[b] + Mr[a, b] * J[b] @ D.T for b in range(d))
+        H2 = sum(Mr[b, a] * J[b] for b in range(d))
+        terms.append((J[a], sign * H1))
+        terms.append((J[a] @ D.T, sign * H2))
+    U = np.zeros((n, N, d))
+    V = np.zeros((n, N, d))
+    Ct = C.reshape(-1)
+    for a in range(d):
+        Va = sum(-Mr[a, b] * J[b] @ Ct for b in range(d))      # (N,)
+        for i in range(n):
+            U[i, a * n + i, a] = 1.0
+            V[i, :, a] = sign * Va
+    return terms, (U, V)
+
+
+def solve_region_structured(drifts: np.ndarray, C: np.ndarray, region: Region,
+                            margin: float = 1e-6, objective: str = "min_gain",
+                            time_limit: float = 600.0) -> LmiSolution:
+    """The problem of ``solve_region_lmi`` (feasibility or min_gain) with the
+    structured barrier solver of ``pydesign.core.sdp``.
+
+    Phase I: minimise ``t`` with ``R_kc(P, Y_k) <= (t - margin) I``,
+    ``I <= P <= KAPPA I``, stopped once ``t < -(margin + 1e-6 |P|)`` (a
+    margin relative to ``P`` so that forming ``L = P^-1 Y`` keeps it).
+    "min_gain" then minimises ``mu`` (``[[mu, Y_k'], [Y_k, P]] >= 0``) with
+    the region LMIs at ``-margin``, stopped on the central path at a gap
+    bound of ``BACKOFF / 2`` of ``mu`` (the centred point the cvxpy path
+    gets by its back-off re-solve). Unverified, like ``solve_region_lmi``."""
+    from . import sdp
+
+    t0 = time.perf_counter()
+    M, n, _ = drifts.shape
+    if C.shape[0] != 1:
+        raise DesignError("the structured solver handles one sensor")
+    blocks = region.blocks()
+
+    def build(with_t: bool, with_mu: bool, kappa: float = KAPPA):
+        pr = sdp.Problem()
+        pr.sym_group("P", n)
+        for k in range(M):
+            pr.vec_group(f"Y{k}", n)
+        if with_t:
+            pr.vec_group("t", 1)
+        if with_mu:
+            pr.vec_group("mu", 1)
+        I = np.eye(n)
+        pr.add(sdp.Lmi(n, -I, sym={"P": [(I, I)]}, name="P>=I"))
+        # bounds the homogeneous problem: without it the barrier has recession
+        # directions (P growing where the open loop already meets the region)
+        pr.add(sdp.Lmi(n, kappa * I, sym={"P": [(I, -I)]}, name="P<=kI"))
+        for k in range(M):
+            for Lr, Mr in blocks:
+                N = Lr.shape[0] * n
+                terms, UV = _region_terms(Lr, Mr, drifts[k], C, -1.0)
+                vec = {f"Y{k}": UV}
+                if with_t:
+                    vec["t"] = (np.eye(N)[None] / np.sqrt(2.0), np.eye(N)[None] / np.sqrt(2.0))
+                pr.add(sdp.Lmi(N, -margin * np.eye(N), sym={"P": terms}, vec=vec,
+                               name=f"region{k}"))
+            if with_mu:
+                Np = n + 1
+                J1 = np.zeros((Np, n)); J1[1:] = np.eye(n)
+                e0 = np.zeros(Np); e0[0] = 1.0
+                U = np.zeros((n, Np, 1)); V = np.zeros((n, Np, 1))
+                for i in range(n):
+                    U[i, :, 0] = e0
+                    V[i, 1 + i, 0] = 1.0
+                pr.add(sdp.Lmi(Np, np.zeros((Np, Np)), sym={"P": [(J1, J1)]},
+                               vec={f"Y{k}": (U, V),
+                                    "mu": (e0[None, :, None] / np.sqrt(2.0),
+                                           e0[None, :, None] / np.sqrt(2.0))},
+                               name=f"gain{k}"))
+        return pr
+
+    pr = build(True, False)
+    q = n * (n + 1) // 2
+    x0 = np.zeros(pr.nx)
+    P0 = np.sqrt(KAPPA) * np.eye(n)
+    ia, ib = np.triu_indices(n)
+    x0[:q] = P0[ia, ib]
+    it_ = pr.nx - 1
+    worst = 0.0
+    for lmi in pr.lmis[2:]:   # the region LMIs
+        S = pr.evaluate(lmi, x0)
+        worst = max(worst, -float(np.linalg.eigvalsh(S)[0]))
+    x0[it_] = worst + 1.0
+    c = np.zeros(pr.nx); c[it_] = 1.0
+
+    def deep(x):
+        return x[it_] < -(margin + 1e-6 * np.linalg.norm(pr.smat("P", x), 2))
+
+    r1 = pr.solve(c, x0, tau0=TAU0_I / max(1e-12, abs(x0[it_])), stop=deep,
+                  gap_tol=lambda v: 0.5 * abs(v) + 1e-12, time_limit=time_limit)
+    status = f"phase I {r1.status} after {r1.iters} Newton steps"
+    x = r1.x
+    if x is None or not x[it_] < -margin:
+        tval = float("nan") if x is None else float(x[it_])
+        return LmiSolution(None, None, f"{status}, t = {tval:.3g}",
+                           time.perf_counter() - t0, r1.time_s, "structured")
+    stime = r1.time_s
+    if objective == "min_gain":
+        # the LMIs are homogeneous in (P, Y) but for the margins: shrink the
+        # phase-I point towards P >= I, where the smallest gains live
+        Pm = pr.smat("P", x)
+        alpha = min(1.0, 2.0 * max(1.0 / float(np.linalg.eigvalsh(Pm)[0]),
+                                   margin / (margin - float(x[it_]))))
+        kap2 = KAPPA2 * alpha * float(np.linalg.eigvalsh(Pm)[-1])
+        pr2 = build(False, True, kap2)
+        x2 = np.zeros(pr2.nx)
+        x2[:-1] = alpha * x[:-1]
+        Pm = pr.smat("P", x2)
+        mu0 = max(float(x2[q + k * n:q + (k + 1) * n] @ np.linalg.solve(
+            Pm, x2[q + k * n:q + (k + 1) * n])) for k in range(M))
+        x2[-1] = 1.5 * mu0 + 1e-9
+        c2 = np.zeros(pr2.nx); c2[-1] = 1.0
+        r2 = pr2.solve(c2, x2, tau0=TAU0_II * pr2.nu() / max(x2[-1], 1e-12),
+                       gap_tol=lambda v: 0.5 * BACKOFF * abs(v), max_newton=MAX_NEWTON_II,
+                       time_limit=max(1.0, time_limit - (time.perf_counter() - t0)))
+        stime += r2.time_s
+        status += (f"; min_gain {r2.status} after {r2.iters} Newton steps (gap bound "
+                   f"{r2.gap:.2g}, mu {r2.value:.3g})")
+        if r2.x is not None:
+            x = np.concatenate([r2.x[:-1], [0.0]])
+    Pv = pr.smat("P", x)
+    Ys = [x[q + k * n:q + (k + 1) * n].reshape(n, 1) for k in range(M)]
+    try:
+        L = np.array([np.linalg.solve(Pv, Y) for Y in Ys])
+    except np.linalg.LinAlgError:
+        return LmiSolution(None, None, status + " (singular P)", time.perf_counter() - t0,
+                           stime, "structured")
+    Pn = _normalize_P(Pv)
+    if Pn is None or not np.all(np.isfinite(L)):
+        return LmiSolution(None, None, status + " (P not positive)", time.perf_counter() - t0,
+                           stime, "structured")
+    return LmiSolution(Pn, L, status, time.perf_counter() - t0, stime, "structured")

@@ -98,7 +98,7 @@ class Heater(Signal):
 class Thermal(_Strict):
     """Lumped RC network (paper eq. 4); node 0 is the sensed, estimated one."""
 
-    nodes: list[str] = Field(min_length=1, max_length=16)
+    nodes: list[str] = Field(min_length=1, max_length=39)   # + the sensor: 40 states
     C: list[Pos]
     loss: list[NonNeg]
     couplings: list[Coupling] = []
@@ -132,7 +132,7 @@ class StateSpace(_Strict):
     ``C`` (1 x n) is common to all modes; ``estimate`` names the state
     whose temperature is estimated."""
 
-    states: list[str] = Field(min_length=1, max_length=24)
+    states: list[str] = Field(min_length=1, max_length=40)
     C: list[list[Num]]
     estimate: str
     inputs: list[Signal] = Field(min_length=1, max_length=8)

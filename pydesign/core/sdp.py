@@ -1,0 +1,351 @@
+"""A small structured barrier solver for the design LMIs (used by ``design``).
+
+General conic solvers spend their time on dense per-cone KKT blocks: an
+``N x N`` LMI costs ``(N(N+1)/2)^2`` KKT entries, which is what makes the
+common-P region design of a 40-state, 8-mode model take minutes and
+gigabytes through cvxpy + CLARABEL. The design LMIs have a structure that
+makes the Newton system cheap instead: every LMI is
+
+    S(x) = C0 + sum_g sum_s G_gs X_g H_gs' + sum_i x_i (U_i V_i' + V_i U_i')  >  0
+
+with a few symmetric matrix variables ``X_g`` (``P``, per-mode H2 matrices)
+entering through a handful of ``(N, n)`` factors ``(G, H)`` and the other
+coordinates (gains ``Y_k``, scalars) entering with low rank. The barrier
+Hessian ``<A_i, S^-1 A_j S^-1>`` of a symmetric group then is a sum of
+Kronecker products of ``n x n`` matrices, formed by ONE matrix product per
+LMI (``n^4`` entries, no ``N^2 x N^2`` object), and the low-rank
+coordinates need ``N x r`` products only.
+
+Method: primal log-barrier path following (damped Newton, backtracking that
+keeps every LMI strictly positive definite, the barrier weight raised by
+``TAU_STEP``). Every iterate is strictly feasible by construction (a
+Cholesky factorisation of each LMI succeeds), so a phase-I problem can stop
+as soon as the slack variable is negative, and an optimisation can stop at a
+prescribed duality-gap bound ``nu / tau`` (``nu`` = total LMI size). The
+results are still verified independently by the caller.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.linalg as sla
+
+TAU_STEP = 10.0
+_DEBUG = False
+
+
+_IDX = {}
+
+
+def _svec_index(n: int):
+    if n not in _IDX:
+        _IDX[n] = np.triu_indices(n)
+    return _IDX[n]
+
+
+@dataclass
+class Lmi:
+    """One LMI ``S(x) = C0 + ... > 0`` (see module docstring).
+
+    N : size.  C0 : (N, N) symmetric constant.
+    sym : {group name: [(G (N, n), H (N, n)), ...]}; ``sum G X H'`` must be
+        symmetric for symmetric ``X``.
+    vec : {group name: (U (nc, N, r), V (nc, N, r))}.
+    name : for messages.
+    """
+
+    N: int
+    C0: np.ndarray
+    sym: dict = field(default_factory=dict)
+    vec: dict = field(default_factory=dict)
+    name: str = ""
+
+
+@dataclass
+class Result:
+    x: np.ndarray | None
+    status: str
+    iters: int
+    time_s: float
+    value: float = float("nan")
+    gap: float = float("nan")
+
+
+class Problem:
+    """Variables: symmetric groups (svec coordinates on the basis ``E_aa``,
+    ``E_ab + E_ba``, ``a < b``) and vector groups (plain coordinates)."""
+
+    def __init__(self):
+        self.groups = {}       # name -> (kind, size n or nc, offset, count)
+        self.nx = 0
+        self.lmis: list[Lmi] = []
+        self.scale_steps = False
+
+    def sym_group(self, name: str, n: int):
+        q = n * (n + 1) // 2
+        self.groups[name] = ("sym", n, self.nx, q)
+        self.nx += q
+        return slice(self.nx - q, self.nx)
+
+    def vec_group(self, name: str, nc: int):
+        self.groups[name] = ("vec", nc, self.nx, nc)
+        self.nx += nc
+        return slice(self.nx - nc, self.nx)
+
+    def add(self, lmi: Lmi):
+        # flat factors (N, nc * r) of the low-rank coordinates, computed once
+        lmi.flat = {}
+        for g, (U, V) in lmi.vec.items():
+            nc, N, r = U.shape
+            Uf = U.transpose(1, 0, 2).reshape(N, nc * r)
+            Vf = V.transpose(1, 0, 2).reshape(N, nc * r)
+            Wf = np.concatenate([U, V], axis=2).transpose(1, 0, 2).reshape(N, nc * 2 * r)
+            Wtf = np.concatenate([V, U], axis=2).transpose(1, 0, 2).reshape(N, nc * 2 * r)
+            lmi.flat[g] = (Uf, Vf, Wf, Wtf, r)
+        self.lmis.append(lmi)
+
+    # ---------------------------------------------------------------- algebra
+    def smat(self, name: str, x: np.ndarray) -> np.ndarray:
+        kind, n, off, q = self.groups[name]
+        ia, ib = _svec_index(n)
+        X = np.zeros((n, n))
+        X[ia, ib] = x[off:off + q]
+        X[ib, ia] = x[off:off + q]
+        return X
+
+    def evaluate(self, lmi: Lmi, x: np.ndarray) -> np.ndarray:
+        S = lmi.C0.copy()
+        for g, terms in lmi.sym.items():
+            X = self.smat(g, x)
+            for G, H in terms:
+                S += G @ X @ H.T
+        for g, (Uf, Vf, _, _, r) in lmi.flat.items():
+            _, nc, off, _ = self.groups[g]
+            Z = (Uf * np.repeat(x[off:off + nc], r)) @ Vf.T
+            S += Z + Z.T
+        return 0.5 * (S + S.T)
+
+    def _project(self, n: int, W: np.ndarray) -> np.ndarray:
+        """<E_ab + E_ba, W> coordinates (a < b), <E_aa, W> (last axes)."""
+        ia, ib = _svec_index(n)
+        off = (ia != ib)
+        return W[..., ia, ib] + W[..., ib, ia] * off
+
+    def _newton(self, x, c, tau, want_hess=True):
+        """Barrier value, gradient, Hessian at x; None if x is infeasible."""
+        nx = self.nx
+        g = tau * c.copy()
+        H = np.zeros((nx, nx)) if want_hess else None
+        val = tau * float(c @ x)
+        acc = {}
+        for lmi in self.lmis:
+            S = self.evaluate(lmi, x)
+            try:
+                Lc = np.linalg.cholesky(S)
+            except np.linalg.LinAlgError:
+                return None
+            val -= 2.0 * float(np.sum(np.log(np.diag(Lc))))
+            T = np.linalg.inv(S)
+            T = 0.5 * (T + T.T)
+            # --- gradient
+            for gname, terms in lmi.sym.items():
+                _, n, off, q = self.groups[gname]
+                W = sum(G.T @ T @ Hh for G, Hh in terms)
+                g[off:off + q] -= self._project(n, W)
+            Wd = {}
+            for gname, (_, _, Wf, Wtf, r) in lmi.flat.items():
+                _, nc, off, _ = self.groups[gname]
+                TWf, TWtf = T @ Wf, T @ Wtf
+                g[off:off + nc] -= (Wtf * TWf).sum(axis=0).reshape(nc, 2 * r).sum(axis=1)
+                Wd[gname] = (Wf, Wtf, TWf, TWtf, r)
+            if not want_hess:
+                continue
+            # --- sym-sym: one matrix product per pair of groups
+            names = list(lmi.sym)
+            TG = {gn: [(T @ G, T @ Hh) for G, Hh in lmi.sym[gn]] for gn in names}
+            for a_i, ga in enumerate(names):
+                for gb in names[a_i:]:
+                    K2s, K1s = [], []
+                    for (G, Hh), (TGa, THa) in zip(lmi.sym[ga], TG[ga]):
+                        for (G2, H2), (TGb, THb) in zip(lmi.sym[gb], TG[gb]):
+                            K2s.append(Hh.T @ TGb)      # (na, nb)
+                            K1s.append(H2.T @ TGa)      # (nb, na)
+                    K2 = np.array(K2s)
+                    K1 = np.array(K1s)
+                    na, nb = K2.shape[1], K2.shape[2]
+                    prod = K2.reshape(len(K2s), -1).T @ K1.reshape(len(K1s), -1)
+                    key = (ga, gb)
+                    if key in acc:
+                        acc[key] += prod
+                    else:
+                        acc[key] = prod
+            # --- low-rank coordinates: <A_i, T A_j T> = tr((W_i'T W_j)(Wt_j'T Wt_i))
+            vnames = list(Wd)
+            for a_i, ga in enumerate(vnames):
+                Wa, Wta, TWa, TWta, ra = Wd[ga]
+                _, nca, offa, _ = self.groups[ga]
+                for gb in vnames[a_i:]:
+                    Wb, Wtb, TWb, TWtb, rb = Wd[gb]
+                    _, ncb, offb, _ = self.groups[gb]
+                    G1 = Wa.T @ TWb                                # (i r, j s)
+                    G2 = (Wtb.T @ TWta).T                          # (i r, j s)
+                    blk = (G1 * G2).reshape(nca, 2 * ra, ncb, 2 * rb).sum(axis=(1, 3))
+                    H[offa:offa + nca, offb:offb + ncb] += blk
+                    if gb != ga:
+                        H[offb:offb + ncb, offa:offa + nca] += blk.T
+                # cross with sym groups: A*(T A_i T) = sum G' T W_i Wt_i' T H
+                for gs in names:
+                    _, n, offs, q = self.groups[gs]
+                    Msum = 0.0
+                    for G, Hh in lmi.sym[gs]:
+                        A1 = (G.T @ TWa).reshape(n, nca, 2 * ra).transpose(1, 0, 2)
+                        A2 = (Hh.T @ TWta).reshape(n, nca, 2 * ra).transpose(1, 2, 0)
+                        Msum = Msum + A1 @ A2                      # (nca, n, n)
+                    cr = self._project(n, Msum)                    # (nca, q)
+                    H[offa:offa + nca, offs:offs + q] += cr
+                    H[offs:offs + q, offa:offa + nca] += cr.T
+        if want_hess:
+            for (ga, gb), prod in acc.items():
+                _, na, offa, qa = self.groups[ga]
+                _, nb, offb, qb = self.groups[gb]
+                # prod[(b, c), (d, a)] = sum K2[b, c] K1[d, a]; F[a, b, c, d]
+                F = prod.reshape(na, nb, nb, na).transpose(3, 0, 1, 2)
+                ia, ib = _svec_index(na)
+                ic, idd = _svec_index(nb)
+                X1 = F[ia, ib] + F[ib, ia] * (ia != ib)[:, None, None]     # (qa, nb, nb)
+                blk = X1[:, ic, idd] + X1[:, idd, ic] * (ic != idd)[None, :]
+                H[offa:offa + qa, offb:offb + qb] += blk
+                if ga != gb:
+                    H[offb:offb + qb, offa:offa + qa] += blk.T
+        return val, g, H
+
+    def _value(self, x, c, tau):
+        val = tau * float(c @ x)
+        for lmi in self.lmis:
+            try:
+                Lc = np.linalg.cholesky(self.evaluate(lmi, x))
+            except np.linalg.LinAlgError:
+                return np.inf
+            val -= 2.0 * float(np.sum(np.log(np.diag(Lc))))
+        return val
+
+    def _ray_scale(self, x, c, tau):
+        """``argmin_alpha f(alpha x)`` along the ray through the origin (exact,
+        from one eigvalsh per LMI, when every ``C0`` is a multiple of I).
+
+        The design LMIs are homogeneous in their variables but for the
+        ``margin I`` and ``I`` terms, so the barrier has a long, shallow valley
+        along the scale of ``(P, Y, ...)`` where damped Newton creeps (about
+        ``1/nu`` of a decade per step); this step walks it at once."""
+        lams, cs = [], []
+        for lmi in self.lmis:
+            c0 = float(lmi.C0[0, 0])
+            if not np.allclose(lmi.C0, c0 * np.eye(lmi.N), rtol=0, atol=0):
+                return 1.0
+            lam = np.linalg.eigvalsh(self.evaluate(lmi, x) - lmi.C0)
+            lams.append(lam)
+            cs.append(np.full(lam.shape, c0))
+        lam, c0 = np.concatenate(lams), np.concatenate(cs)
+        cx = tau * float(c @ x)
+        # domain: c0 + alpha lam > 0
+        lo, hi = 0.0, np.inf
+        pos, neg = lam > 0, lam < 0
+        if np.any(pos):
+            lo = max(lo, float(np.max(-c0[pos] / lam[pos])))
+        if np.any(neg):
+            hi = min(hi, float(np.min(-c0[neg] / lam[neg])))
+        if np.any((lam == 0) & (c0 <= 0)) or not lo < 1.0 < hi:
+            return 1.0
+
+        def dphi(a):
+            return cx - float(np.sum(lam / (c0 + a * lam)))
+
+        a, b = 1.0, 1.0
+        if dphi(1.0) > 0:       # minimum below 1
+            a = lo + 0.5 * (1.0 - lo)
+            while dphi(a) > 0 and a - lo > 1e-15 * max(1.0, lo):
+                a = lo + 0.5 * (a - lo)
+        else:
+            b = 2.0 if not np.isfinite(hi) else 1.0 + 0.5 * (hi - 1.0)
+            while dphi(b) < 0 and (not np.isfinite(hi) or hi - b > 1e-15 * hi) and b < 1e30:
+                b = 2.0 * b if not np.isfinite(hi) else b + 0.5 * (hi - b)
+        for _ in range(80):
+            m = 0.5 * (a + b)
+            if dphi(m) > 0:
+                b = m
+            else:
+                a = m
+        return 0.5 * (a + b)
+
+    def nu(self) -> int:
+        return sum(l.N for l in self.lmis)
+
+    # ---------------------------------------------------------------- solve
+    def solve(self, c, x0, tau0=1.0, stop=None, gap_tol=None, max_newton=300,
+              center_tol=1e-3, time_limit=600.0) -> Result:
+        # small dense kernels: one BLAS thread (a threaded BLAS on a shared
+        # machine was 60x slower for a 400 x 400 Cholesky)
+        from threadpoolctl import threadpool_limits
+
+        with threadpool_limits(limits=1, user_api="blas"):
+            return self._solve(c, x0, tau0, stop, gap_tol, max_newton, center_tol, time_limit)
+
+    def _solve(self, c, x0, tau0, stop, gap_tol, max_newton, center_tol, time_limit) -> Result:
+        """Minimise ``c'x`` from the strictly feasible ``x0`` by barrier path
+        following. ``stop(x) -> bool`` ends the run as soon as it is true (e.g.
+        a phase-I slack below zero); ``gap_tol(value) -> float`` is the
+        duality-gap bound ``nu/tau`` at which a centred point is accepted."""
+        t0 = time.perf_counter()
+        x = np.array(x0, dtype=float)
+        c = np.asarray(c, dtype=float)
+        tau = tau0
+        nu = self.nu()
+        it = 0
+        if self._value(x, c, tau) == np.inf:
+            return Result(None, "start point infeasible", 0, time.perf_counter() - t0)
+        while it < max_newton:
+            out = self._newton(x, c, tau)
+            if out is None:
+                return Result(None, "lost feasibility", it, time.perf_counter() - t0)
+            val, g, H = out
+            it += 1
+            d = np.diag(H)
+            reg = 1e-14 * max(1.0, float(np.max(np.abs(d))))
+            try:
+                cf = sla.cho_factor(H + reg * np.eye(self.nx), lower=True, check_finite=False)
+                dx = -sla.cho_solve(cf, g, check_finite=False)
+            except (np.linalg.LinAlgError, ValueError):
+                dx = -np.linalg.lstsq(H, g, rcond=None)[0]
+            lam2 = float(-g @ dx)
+            if _DEBUG: print(f"it {it} tau {tau:.3g} val {val:.6g} lam2 {lam2:.3g} obj {float(c @ x):.4g}")
+            # backtracking line search (Armijo) keeping strict feasibility
+            s = 1.0
+            while s > 1e-12:
+                xn = x + s * dx
+                vn = self._value(xn, c, tau)
+                if vn <= val - 0.25 * s * lam2:
+                    break
+                s *= 0.5
+            else:
+                xn = x
+            moved = xn is not x
+            x = xn
+            if self.scale_steps:
+                al = self._ray_scale(x, c, tau)
+                if al != 1.0 and self._value(al * x, c, tau) < self._value(x, c, tau):
+                    x = al * x
+            if stop is not None and stop(x):
+                return Result(x, "stopped", it, time.perf_counter() - t0, float(c @ x), nu / tau)
+            if time.perf_counter() - t0 > time_limit:
+                return Result(x, "time limit", it, time.perf_counter() - t0, float(c @ x), nu / tau)
+            if lam2 / 2.0 <= center_tol or not moved:
+                if gap_tol is not None and nu / tau <= gap_tol(float(c @ x)):
+                    return Result(x, "optimal", it, time.perf_counter() - t0, float(c @ x),
+                                  nu / tau)
+                if not moved and lam2 / 2.0 > center_tol:
+                    return Result(x, "stalled", it, time.perf_counter() - t0, float(c @ x),
+                                  nu / tau)
+                tau *= TAU_STEP
+        return Result(x, "iteration limit", it, time.perf_counter() - t0, float(c @ x), nu / tau)
