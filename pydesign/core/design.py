@@ -1061,7 +1061,8 @@ def design(sampled: SampledModel, region: Region, method: str = "discrete",
     return Design(method=method, region=region, z_region=z_region, P=P, L=L, F=F,
                   rho=float(ver.rho), eig=ver.eig, checks=ver.checks, continuous=cont,
                   warnings=tuple(warns),
-                  solver={"name": solver, "status": status, "solve_time_s": float(wall),
+                  solver={"name": sol.solver if method == "discrete" else solver,
+                          "status": status, "solve_time_s": float(wall),
                           "objective": objective,
                           "continuous_solve_time_s": float(cwall)},
                   accuracy=acc)
@@ -1085,6 +1086,8 @@ TAU0_I, TAU0_II = 1.0, 10.0
 #: min_gain: P <= KAPPA2 lambda_max(P_start) I (inactive at the optimum in
 #: practice; the verified result is what counts)
 KAPPA2 = 100.0
+#: phase I stops at t < -(margin + DEEP_REL |P|): slack for forming L = P^-1 Y
+DEEP_REL = 1e-8
 #: min_gain Newton-step cap of the structured solver: the last iterate is
 #: strictly feasible, so a capped run still gives a verified (if not the
 #: smallest) gain; the status names the gap bound reached
@@ -1191,7 +1194,7 @@ def solve_region_structured(drifts: np.ndarray, C: np.ndarray, region: Region,
     c = np.zeros(pr.nx); c[it_] = 1.0
 
     def deep(x):
-        return x[it_] < -(margin + 1e-6 * np.linalg.norm(pr.smat("P", x), 2))
+        return x[it_] < -(margin + DEEP_REL * np.linalg.norm(pr.smat("P", x), 2))
 
     r1 = pr.solve(c, x0, tau0=TAU0_I / max(1e-12, abs(x0[it_])), stop=deep,
                   gap_tol=lambda v: 0.5 * abs(v) + 1e-12, time_limit=time_limit)
