@@ -825,6 +825,13 @@ def _place(drifts, C, region_lmi: Region, margin, objective, solver, solver_opts
         msgs.append(f"{obj}: solver {solver} status {sol.status!r} but verification failed: "
                     f"{ver.summary()}")
 
+    if sol.solver == "structured" and not sol.ok and "limit" in sol.status:
+        # not evidence of infeasibility: say what happened instead of diagnosing
+        raise DesignError(f"LMI design of {drifts.shape[1]} states x {len(names)} modes: the "
+                          f"structured solver found no point in region {region_user.label()}"
+                          f"{plane_note} within its budget ({sol.status}); the region may be "
+                          f"infeasible or just hard: {_hint(region_user)}")
+
     def solve_one(idx):
         return _solve_dispatch(drifts[idx], C, region_lmi, margin, "feasibility", solver,
                                solver_opts, None)
@@ -1075,9 +1082,11 @@ class _Skip(Exception):
 
 #: from this many states on, feasibility / min_gain use the structured solver
 STRUCTURED_MIN_STATES = 9
-#: wall-time cap [s] of one structured solve (min_gain keeps its best
+#: CPU-time cap [s] of one structured solve phase (min_gain keeps its best
 #: strictly feasible iterate; the status names the gap bound reached)
-STRUCTURED_TIME_LIMIT = 25.0
+STRUCTURED_TIME_LIMIT = 60.0
+#: CPU-time cap [s] of the structured min_gain phase
+MIN_GAIN_TIME_LIMIT = 15.0
 #: P <= KAPPA I bounds the structured solver's phase I (the LMIs are
 #: homogeneous in (P, Y): only the ratio to the margin matters)
 KAPPA = 1e6
@@ -1136,6 +1145,7 @@ def solve_region_structured(drifts: np.ndarray, C: np.ndarray, region: Region,
     from . import sdp
 
     t0 = time.perf_counter()
+    cpu0 = time.process_time()
     M, n, _ = drifts.shape
     if C.shape[0] != 1:
         raise DesignError("the structured solver handles one sensor")
@@ -1222,7 +1232,8 @@ def solve_region_structured(drifts: np.ndarray, C: np.ndarray, region: Region,
         c2 = np.zeros(pr2.nx); c2[-1] = 1.0
         r2 = pr2.solve(c2, x2, tau0=TAU0_II * pr2.nu() / max(x2[-1], 1e-12),
                        gap_tol=lambda v: 0.5 * BACKOFF * abs(v), max_newton=MAX_NEWTON_II,
-                       time_limit=max(1.0, time_limit - (time.perf_counter() - t0)))
+                       time_limit=min(MIN_GAIN_TIME_LIMIT,
+                                      max(5.0, time_limit - (time.process_time() - cpu0))))
         stime += r2.time_s
         status += (f"; min_gain {r2.status} after {r2.iters} Newton steps (gap bound "
                    f"{r2.gap:.2g}, mu {r2.value:.3g})")

@@ -172,15 +172,10 @@ class Problem:
                         for (G2, H2), (TGb, THb) in zip(lmi.sym[gb], TG[gb]):
                             K2s.append(Hh.T @ TGb)      # (na, nb)
                             K1s.append(H2.T @ TGa)      # (nb, na)
-                    K2 = np.array(K2s)
-                    K1 = np.array(K1s)
-                    na, nb = K2.shape[1], K2.shape[2]
-                    prod = K2.reshape(len(K2s), -1).T @ K1.reshape(len(K1s), -1)
-                    key = (ga, gb)
-                    if key in acc:
-                        acc[key] += prod
-                    else:
-                        acc[key] = prod
+                    # stacked over all LMIs: ONE product per group pair at the end
+                    acc.setdefault((ga, gb), ([], []))
+                    acc[(ga, gb)][0].extend(K2s)
+                    acc[(ga, gb)][1].extend(K1s)
             # --- low-rank coordinates: <A_i, T A_j T> = tr((W_i'T W_j)(Wt_j'T Wt_i))
             vnames = list(Wd)
             for a_i, ga in enumerate(vnames):
@@ -207,9 +202,11 @@ class Problem:
                     H[offa:offa + nca, offs:offs + q] += cr
                     H[offs:offs + q, offa:offa + nca] += cr.T
         if want_hess:
-            for (ga, gb), prod in acc.items():
+            for (ga, gb), (K2s, K1s) in acc.items():
                 _, na, offa, qa = self.groups[ga]
                 _, nb, offb, qb = self.groups[gb]
+                prod = (np.array(K2s).reshape(len(K2s), -1).T
+                        @ np.array(K1s).reshape(len(K1s), -1))
                 # prod[(b, c), (d, a)] = sum K2[b, c] K1[d, a]; F[a, b, c, d]
                 F = prod.reshape(na, nb, nb, na).transpose(3, 0, 1, 2)
                 ia, ib = _svec_index(na)
@@ -294,10 +291,12 @@ class Problem:
 
     def _solve(self, c, x0, tau0, stop, gap_tol, max_newton, center_tol, time_limit) -> Result:
         """Minimise ``c'x`` from the strictly feasible ``x0`` by barrier path
+        following (``time_limit``: CPU seconds of this process).
         following. ``stop(x) -> bool`` ends the run as soon as it is true (e.g.
         a phase-I slack below zero); ``gap_tol(value) -> float`` is the
         duality-gap bound ``nu/tau`` at which a centred point is accepted."""
         t0 = time.perf_counter()
+        c0 = time.process_time()     # the cap is CPU time: wall time depends on the load
         x = np.array(x0, dtype=float)
         c = np.asarray(c, dtype=float)
         tau = tau0
@@ -338,7 +337,7 @@ class Problem:
                     x = al * x
             if stop is not None and stop(x):
                 return Result(x, "stopped", it, time.perf_counter() - t0, float(c @ x), nu / tau)
-            if time.perf_counter() - t0 > time_limit:
+            if time.process_time() - c0 > time_limit:
                 return Result(x, "time limit", it, time.perf_counter() - t0, float(c @ x), nu / tau)
             if lam2 / 2.0 <= center_tol or not moved:
                 if gap_tol is not None and nu / tau <= gap_tol(float(c @ x)):
