@@ -46,7 +46,7 @@ out = dict(n=n, M=M, objective=obj)
 try:
     d = design(sd, reg, objective=obj, **kw)
     out.update(wall=time.perf_counter() - t0, solver_s=d.solver["solve_time_s"],
-               verified=bool(d.passed), status=d.solver["status"][:90], rho=d.rho)
+               verified=bool(d.passed), status=d.solver["status"][:200], rho=d.rho)
 except DesignError as e:
     out.update(wall=time.perf_counter() - t0, solver_s=float("nan"), verified=False,
                status=str(e)[:90])
