@@ -1080,6 +1080,28 @@ class _Skip(Exception):
     pass
 
 
+#: scale the state coordinates before the structured solve
+SCALE_STATES = True
+
+
+def _obs_scaling(drifts: np.ndarray, C: np.ndarray) -> np.ndarray:
+    """(n,) diagonal scaling ``s_i = sqrt(W_ii)`` of the observability
+    Gramian ``D' W + W D = -C'C`` of the mean drift (clipped to
+    ``[1e-4, 1] max``); ones if the mean drift is not Hurwitz."""
+    n = drifts.shape[1]
+    D = drifts.mean(axis=0)
+    if np.max(np.linalg.eigvals(D).real) >= 0:
+        return np.ones(n)
+    try:
+        W = sla.solve_continuous_lyapunov(D.T, -C.T @ C)
+    except (np.linalg.LinAlgError, ValueError):
+        return np.ones(n)
+    d = np.sqrt(np.clip(np.diag(W), 0.0, None))
+    if not np.all(np.isfinite(d)) or d.max() <= 0:
+        return np.ones(n)
+    return np.clip(d / d.max(), 1e-4, 1.0)
+
+
 #: from this many states on, feasibility / min_gain use the structured solver
 STRUCTURED_MIN_STATES = 9
 #: CPU-time cap [s] of one structured solve phase (min_gain keeps its best
@@ -1149,6 +1171,13 @@ def solve_region_structured(drifts: np.ndarray, C: np.ndarray, region: Region,
     M, n, _ = drifts.shape
     if C.shape[0] != 1:
         raise DesignError("the structured solver handles one sensor")
+    # symmetric diagonal scaling x~ = S x (the region LMIs are congruent, only
+    # the normalisation I <= P <= KAPPA I changes): S from the observability
+    # Gramian of the mean drift, so weakly observable directions do not need
+    # a huge spread of P
+    Sd = _obs_scaling(drifts, C) if SCALE_STATES else np.ones(n)
+    drifts = drifts * Sd[None, :, None] / Sd[None, None, :]
+    C = C / Sd[None, :]
     blocks = region.blocks()
 
     def build(with_t: bool, with_mu: bool, kappa: float = KAPPA):
@@ -1242,7 +1271,8 @@ def solve_region_structured(drifts: np.ndarray, C: np.ndarray, region: Region,
     Pv = pr.smat("P", x)
     Ys = [x[q + k * n:q + (k + 1) * n].reshape(n, 1) for k in range(M)]
     try:
-        L = np.array([np.linalg.solve(Pv, Y) for Y in Ys])
+        L = np.array([np.linalg.solve(Pv, Y) for Y in Ys]) / Sd[None, :, None]
+        Pv = Pv * Sd[:, None] * Sd[None, :]
     except np.linalg.LinAlgError:
         return LmiSolution(None, None, status + " (singular P)", time.perf_counter() - t0,
                            stime, "structured")
