@@ -8,7 +8,6 @@ Models are built here directly as SwitchedModel objects:
 """
 from __future__ import annotations
 
-import time
 
 import numpy as np
 import pytest
@@ -446,15 +445,13 @@ def test_far_region_warning():
     assert d.passed
 
 
-def test_fuser_5x5_is_fast():
+def test_fuser_5x5_design_is_repeatable():
+    # speed is measured by bench/bench_core.py and bench/bench_scale.py, not by a timed test
     sd = discretize(fuser_model())
     reg = ellipse(0.15, 0.148, 0.1)
-    design(sd, reg)  # warm-up (imports, first compile)
-    t0 = time.perf_counter()
-    d = design(sd, reg)
-    dt = time.perf_counter() - t0
-    _assert_discrete_ok(sd, d, reg)
-    assert dt < 2.0, f"5x5 design took {dt:.2f} s"
+    d1, d2 = design(sd, reg), design(sd, reg)
+    _assert_discrete_ok(sd, d2, reg)
+    assert np.array_equal(d1.L, d2.L)
 
 
 # ----------------------------------------------------------- h2 objective
@@ -549,12 +546,9 @@ def test_structured_solver_chain_n10_verified():
     lo, hi = 1.2 * np.max(-ev.real), 1.3 * np.min(-ev.real)
     reg = ellipse(0.5 * (lo + hi), 0.5 * (lo - hi), 0.5 * (lo - hi))
     assert sd.model.n_states >= _design_mod.STRUCTURED_MIN_STATES
-    t0 = time.perf_counter()
     d = design(sd, reg, objective="feasibility")
-    dt = time.perf_counter() - t0
     _assert_discrete_ok(sd, d, reg)
     assert "phase I" in d.solver["status"]
-    assert dt < 30.0, f"n=10 structured design took {dt:.1f} s"
 
 
 def test_structured_hessian_matches_finite_differences():
