@@ -1,13 +1,14 @@
 """Stage 2 -- model: the continuous-time switched linear model.
 
 A lumped thermal RC network (paper eq. 4) with a first-order sensor lag
-(eq. 5), or raw per-mode state-space matrices, becomes one
+(eq. 5, with a DC gain), or raw per-mode state-space matrices, becomes one
 ``(A_k, B_k)`` pair per operation mode with a common output matrix ``C``:
 
     dx/dt = A_k x + B_k u,    y = C x                                  (paper eqs. 6-7)
 
 States are temperature deviations from ambient [K]; for a thermal network
-``x = [dθ_1 .. dθ_N, dy]`` where the last state is the sensor. Inputs
+``x = [dθ_1 .. dθ_N, dy]`` where the last state is the sensor, followed
+by the disturbance ``w`` [K] of ``[disturbance]`` when the spec has one. Inputs
 ``u`` are the heater powers [W] (or the declared units of a raw model).
 The estimated quantity is ``x[estimate_index]`` (θ_1 for a network).
 """
@@ -77,8 +78,12 @@ class SwitchedModel:
         return self.B.shape[2]
 
 
-def _thermal_mode(th, mode, sensor_T: float) -> tuple[np.ndarray, np.ndarray]:
-    """Paper eq. 4 + eq. 5 for one mode: ``(A (N+1, N+1), B (N+1, m))``."""
+def _thermal_mode(th, mode, sensor_T: float, sensor_gain: float = 1.0,
+                  dist_node: str | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Paper eq. 4 + eq. 5 (sensor ``T dy/dt = gain dθ_1 - y``) for one mode:
+    ``(A (n, n), B (n, m))`` with ``n = N + 1``, or ``N + 2`` with the
+    disturbance ``w`` [K] (``C_i dθ_i/dt += G0_i w``, ``dw/dt = 0``, ``G0_i``
+    the node's base loss + couplings [W/K])."""
     idx = {name: i for i, name in enumerate(th.nodes)}
     N = len(th.nodes)
     Cap = np.array([mode.C.get(nm, c) for nm, c in zip(th.nodes, th.C)], dtype=float)
@@ -87,10 +92,20 @@ def _thermal_mode(th, mode, sensor_T: float) -> tuple[np.ndarray, np.ndarray]:
     for c in list(th.couplings) + list(mode.couplings):  # mode entries replace base ones
         i, j = idx[c.a], idx[c.b]
         G[i, j] = G[j, i] = c.g
-    A = np.zeros((N + 1, N + 1))
+    n = N + 1 + (dist_node is not None)
+    A = np.zeros((n, n))
     A[:N, :N] = (G - np.diag(G.sum(axis=1) + loss)) / Cap[:, None]
-    A[N, 0], A[N, N] = 1.0 / sensor_T, -1.0 / sensor_T
-    B = np.zeros((N + 1, len(th.heaters)))
+    # gain 1 keeps 1.0 / T exactly (byte-identical output for existing specs)
+    A[N, 0], A[N, N] = (1.0 / sensor_T if sensor_gain == 1.0 else sensor_gain / sensor_T), -1.0 / sensor_T
+    if dist_node is not None:
+        # w in K: the node's heat balance as if its surroundings were w warmer,
+        # flux = G0 w with G0 the node's base conductance sum (same for every
+        # mode, so w keeps its meaning across switches); K keeps w on the
+        # temperatures' scale for the LMI and the fixed-point formats.
+        i = idx[dist_node]
+        G0 = th.loss[i] + sum(c.g for c in th.couplings if dist_node in (c.a, c.b))
+        A[i, N + 1] = (G0 if G0 > 0 else 1.0) / Cap[i]
+    B = np.zeros((n, len(th.heaters)))
     for h_i, h in enumerate(th.heaters):
         B[idx[h.node], h_i] = mode.heater_gain.get(h.name, h.gain) / Cap[idx[h.node]]
     return A, B
@@ -100,11 +115,12 @@ def build(spec) -> SwitchedModel:
     """Continuous switched model from a validated :class:`pydesign.core.spec.Spec`."""
     if spec.thermal is not None:
         th = spec.thermal
-        mats = [_thermal_mode(th, m, spec.sensor.T) for m in spec.modes]
-        states = tuple(th.nodes) + ("sensor",)
+        dist = spec.disturbance.node if spec.disturbance is not None else None
+        mats = [_thermal_mode(th, m, spec.sensor.T, spec.sensor.gain, dist) for m in spec.modes]
+        states = tuple(th.nodes) + ("sensor",) + ((f"{dist}_flux",) if dist else ())
         inputs = tuple(Signal(h.name, h.unit, h.min, h.max) for h in th.heaters)
         Cmat = np.zeros((1, len(states)))
-        Cmat[0, -1] = 1.0
+        Cmat[0, len(th.nodes)] = 1.0
         est = 0
     else:
         ss = spec.statespace

@@ -177,10 +177,13 @@ class Mode(_Strict):
 
 
 class Sensor(_Strict):
-    """The temperature sensor: lag ``T`` [s] (eq. 5; thermal models) and
-    its reading range [degC] (used for the state bounds)."""
+    """The temperature sensor: lag ``T`` [s] and DC gain ``gain`` [1]
+    (``T dy/dt = gain * dtheta - y`` in deviations from ambient; eq. 5 has
+    ``gain = 1``; thermal models) and its reading range [degC] (used for
+    the state bounds)."""
 
     T: Optional[Pos] = None
+    gain: float = Field(default=1.0, gt=0.25, le=4.0, allow_inf_nan=False)
     min: Num = -20.0
     max: Num = 300.0
 
@@ -189,6 +192,19 @@ class Sensor(_Strict):
         if not self.min < self.max:
             raise ValueError("sensor min must be below max")
         return self
+
+
+class Disturbance(_Strict):
+    """Offset-free estimation: an extra, slowly varying heat-flux state on
+    ``node``, ``w`` [K] (``C dtheta/dt += G0 w``, ``dw/dt = 0``; ``G0`` the
+    node's base loss + couplings [W/K], so ``w`` is the warming of its
+    surroundings that the flux is equivalent to) which the observer
+    estimates, so steady model errors (losses, heater efficiency) do not
+    bias the estimate. Thermal models only."""
+
+    node: str
+
+    _n = field_validator("node")(_ident)
 
 
 class Ambient(_Strict):
@@ -273,6 +289,7 @@ class Spec(_Strict):
     statespace: Optional[StateSpace] = None
     modes: list[Mode] = Field(min_length=1, max_length=16)
     sensor: Sensor = Sensor()
+    disturbance: Optional[Disturbance] = None
     ambient: Ambient = Ambient()
     region: RegionSpec
     design: DesignOpts = DesignOpts()
@@ -292,6 +309,12 @@ class Spec(_Strict):
             if self.sensor.T is None:
                 raise ValueError("sensor.T (sensor lag [s]) is required for a thermal model")
             nodes, heaters = set(self.thermal.nodes), {h.name for h in self.thermal.heaters}
+            dist = self.disturbance
+            if dist is not None:
+                if dist.node not in nodes:
+                    raise ValueError(f"disturbance.node {dist.node!r} is not a declared node")
+                if f"{dist.node}_flux" in nodes or f"{dist.node}_flux" == "sensor":
+                    raise ValueError(f"disturbance state name {dist.node}_flux clashes with a node")
             for m in self.modes:
                 if m.A is not None or m.B is not None:
                     raise ValueError(f"mode {m.name}: A/B belong to a [statespace] model")
@@ -303,6 +326,10 @@ class Spec(_Strict):
                     if c.a not in nodes or c.b not in nodes or c.a == c.b:
                         raise ValueError(f"mode {m.name}: coupling {c.a}-{c.b} must join two declared nodes")
         else:
+            if self.disturbance is not None:
+                raise ValueError("disturbance needs a [thermal] model (add the state to [statespace])")
+            if self.sensor.gain != 1.0:
+                raise ValueError("sensor.gain belongs to a [thermal] model (scale C of [statespace])")
             ss = self.statespace
             n, mi = len(ss.states), len(ss.inputs)
             for m in self.modes:
