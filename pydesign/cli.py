@@ -119,11 +119,29 @@ def cmd_simulate(args) -> int:
     with atomic.atomic_file(args.out) as tmp:
         data.write_csv(tmp, cols)
     msg = f"simulated {len(est)} steps ({args.backend}) -> {args.out}"
+    if getattr(args, "score", False):
+        from .studies import score
+
+        if log.theta_true is None:
+            raise DesignError(f"{args.data}: --score needs the column 'theta_true_c'")
+        names = result.model.mode_names
+        sc = score.score_log(log.t, log.mode, est, log.theta_true, names)
+        raw = score.score_log(log.t, log.mode, log.y, log.theta_true, names)
+        print(msg)
+        for line in score.lines(sc, "estimate", raw):
+            print(line)
+        return 0
     if log.theta_true is not None:
         msg += (f"; RMS error vs truth: estimate {np.sqrt(np.mean((est - log.theta_true) ** 2)):.3f} degC, "
                 f"raw sensor {np.sqrt(np.mean((log.y - log.theta_true) ** 2)):.3f} degC")
     print(msg)
     return 0
+
+
+def cmd_fit(args) -> int:
+    from .studies import fit
+
+    return fit.cli_fit(args)
 
 
 def cmd_check(args) -> int:
@@ -161,9 +179,14 @@ def cmd_demo(args) -> int:
     print(f"trace      : {trace.name}, {len(est_c)} steps through the generated C; "
           f"max |fixed - float| = {dev:.3g} degC (bound {result.certificate.estimate_error_bound:.3g})")
     if log.theta_true is not None:
-        rms = lambda e: float(np.sqrt(np.mean(e ** 2)))
-        print(f"accuracy   : RMS error vs thermocouple: estimate {rms(est_c - log.theta_true):.2f} degC, "
-              f"raw sensor {rms(log.y - log.theta_true):.2f} degC")
+        from .studies import score
+
+        sc = score.score_log(log.t, log.mode, est_c, log.theta_true)
+        raw = score.score_log(log.t, log.mode, log.y, log.theta_true)
+        print(f"accuracy   : RMS error vs thermocouple: estimate {sc['all']['rms']:.2f} degC, "
+              f"raw sensor {raw['all']['rms']:.2f} degC (all samples); after the first "
+              f"{sc['startup_s']:g} s: estimate {sc['after_startup']['rms']:.2f} degC, raw sensor "
+              f"{raw['after_startup']['rms']:.2f} degC")
     return 0 if rep.ok else 1
 
 
@@ -186,7 +209,17 @@ def make_parser() -> argparse.ArgumentParser:
     s.add_argument("--data", required=True)
     s.add_argument("--backend", choices=("float", "fixed", "c"), default="fixed")
     s.add_argument("--out", required=True)
+    s.add_argument("--score", action="store_true",
+                   help="print the error statistics vs theta_true_c (all samples, after start-up, "
+                        "per mode, after mode switches) next to the raw sensor's")
     s.set_defaults(fn=cmd_simulate)
+    f = sub.add_parser("fit", help="from training logs to a certified observer: structure, sensor, "
+                                   "region and objective chosen by validation")
+    f.add_argument("train", nargs="+", help="training logs (CSV with theta_true_c)")
+    f.add_argument("--out", required=True, help="output folder: model.toml, <prefix>/, fit.json, report.html")
+    f.add_argument("--config", help="template design file (mode names, ranges, prefix, fixed point); "
+                                    "default: a 5-mode fuser template")
+    f.set_defaults(fn=cmd_fit)
     c = sub.add_parser("check", help="build generated C and compare with the integer model")
     c.add_argument("dir")
     c.add_argument("--steps", type=int, default=100_000)

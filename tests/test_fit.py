@@ -50,3 +50,138 @@ def test_sensor_gain_and_disturbance_in_model():
 def test_sensor_gain_and_disturbance_refused(extra, msg):
     with pytest.raises(DesignError, match=msg):
         _spec.parse(THERMAL % extra)
+
+
+# --------------------------------------------------------------------------
+# scoring (studies/score.py)
+
+def test_score_startup_modes_and_switches():
+    from pydesign.studies import score
+
+    t = np.arange(0, 200, 0.1)
+    mode = np.where(t < 100, 0, 1)
+    truth = np.full_like(t, 100.0)
+    est = truth + np.where(t < 60, 10.0, 0.0) + np.where((t >= 100) & (t < 110), -2.0, 0.0)
+    sc = score.score_log(t, mode, est, truth, ("a", "b"))
+    assert sc["all"]["max"] == pytest.approx(10.0)
+    assert sc["after_startup"]["max"] == pytest.approx(2.0)
+    assert sc["after_startup"]["n"] == int(np.sum(t >= 60))
+    assert sc["per_mode"]["a"]["after_startup"]["rms"] == pytest.approx(0.0)
+    assert sc["per_mode"]["b"]["after_startup"]["mean"] == pytest.approx(-0.2, abs=1e-9)
+    sw = sc["switches"]
+    assert sw["count"] == 1 and sw["worst_abs"] == pytest.approx(2.0)
+    assert sw["mean_of_means"] == pytest.approx(-2.0 / 3.0, abs=1e-9)   # 10 of the 30 s at -2 K
+    pooled = score.score_logs([(t, mode, est, truth), (t, mode, truth, truth)], ("a", "b"))
+    assert pooled["after_startup"]["rms"] == pytest.approx(sc["after_startup"]["rms"] / np.sqrt(2))
+
+
+# --------------------------------------------------------------------------
+# bad training logs: exit 2, one line naming file / line / column, nothing written
+
+HEAD = "t_s,mode,u_w,y_sensor_c,theta_true_c,ambient_c\n"
+
+
+def _log(path, n=3000, mode=None, u=None, t=None, y=None, head=HEAD):
+    mode = np.arange(n) * 5 // n if mode is None else mode
+    u = np.where(np.arange(n) % 200 < 100, 750.0, 0.0) if u is None else u
+    t = np.arange(n) * 0.1 if t is None else t
+    y = 25 + np.arange(n) * 0.01 if y is None else y
+    with open(path, "w") as fh:
+        fh.write(head)
+        for k in range(n):
+            fh.write(f"{t[k]:.1f},{int(mode[k])},{u[k]},{y[k]},{y[k] + 0.5},25.0\n")
+    return path
+
+
+@pytest.mark.parametrize("case, msg", [
+    ("short", "too short"),
+    ("constant", "column 'u_w': heater lamp never changes"),
+    ("mode", "column 'mode': mode 4 (off) never occurs"),
+    ("nan", "non-finite value in line 12"),
+    ("time", "line 7: column 't_s': time does not increase"),
+    ("column", "missing column 'theta_true_c'"),
+])
+def test_bad_logs_exit_2(tmp_path, capsys, case, msg):
+    from pydesign import cli
+
+    p = tmp_path / "bad.csv"
+    if case == "short":
+        _log(p, n=500)
+    elif case == "constant":
+        _log(p, u=np.full(3000, 750.0))
+    elif case == "mode":
+        _log(p, mode=np.arange(3000) * 4 // 3000)
+    elif case == "nan":
+        y = 25 + np.arange(3000) * 0.01
+        y[10] = np.nan
+        _log(p, y=y)
+    elif case == "time":
+        t = np.arange(3000) * 0.1
+        t[5] = t[4]
+        _log(p, t=t)
+    else:
+        p.write_text("t_s,mode,u_w,y_sensor_c,ambient_c\n" + "".join(
+            f"{k / 10:.1f},0,750,25,25\n" for k in range(3000)))
+    out = tmp_path / "out"
+    rc = cli.main(["fit", str(p), "--out", str(out)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2
+    assert len(err) == 1 and msg in err[0] and "bad.csv" in err[0]
+    assert not out.exists()
+
+
+# --------------------------------------------------------------------------
+# a real fit on the public training logs with a small candidate grid
+
+ROOT = __import__("pathlib").Path(__file__).resolve().parents[1]
+TRAIN = [ROOT / "examples" / "data" / f"public_train_{i}.csv" for i in (1, 2)]
+SMALL = {"nodes": [1, 2], "overrides": ["loss0"], "struct_grid": [(0.2, 8.0)],
+         "alpha_T": [0.2], "fast_T": [8.0], "disturbance": [False, True], "objectives": ["min_gain"]}
+
+
+@pytest.fixture(scope="module")
+def small_fit(tmp_path_factory):
+    from pydesign.studies import fit
+
+    fr = fit.fit(TRAIN, progress=None, grid=SMALL)
+    out = tmp_path_factory.mktemp("fit")
+    fit.write(fr, out)
+    return fr, out
+
+
+def test_fit_writes_a_design_file_generate_reproduces(small_fit, tmp_path):
+    import json
+
+    from pydesign import cli
+
+    fr, out = small_fit
+    assert fr.result.certificate.certified
+    sp = _spec.parse((out / "model.toml").read_text())
+    assert sp.sensor.gain == pytest.approx(fr.sensor["gain"], rel=1e-5)
+    assert 0.9 < sp.sensor.gain < 1.0                      # the public thermistor reads low
+    assert cli.main(["generate", str(out / "model.toml"), "--out", str(tmp_path / "g")]) == 0
+    files = [f for f in (out / fr.result.prefix).iterdir() if f.is_file()]
+    assert {f.name for f in files} >= {f"{fr.result.prefix}.c", f"{fr.result.prefix}.h", "design.json"}
+    for f in files:                                        # same file -> byte-identical C
+        assert (tmp_path / "g" / f.name).read_bytes() == f.read_bytes()
+    js = json.loads((out / "fit.json").read_text())
+    tried = [c for c in js["candidates"] if c["score"] == c["score"]]
+    assert len(tried) >= 3 and js["winner"]["score"] == min(c["score"] for c in tried)
+    assert js["folds"] == "time-blocked halves"
+    html = (out / "report.html").read_text()
+    assert "Every candidate tried" in html and "<img" in html
+
+
+def test_fit_observer_beats_raw_sensor_on_an_eval_log(small_fit):
+    from pydesign.studies import data, score
+    from pydesign.verify import check
+
+    fr, out = small_fit
+    q = fr.result.quantized
+    lg = data.load_log(ROOT / "examples" / "data" / "public_set2.csv")
+    u, y = data.api_inputs(q, lg)
+    est, _, _, status = check.HostObserver(out / fr.result.prefix).run(int(y[0]), lg.mode, u, y)
+    assert np.all(status == 0)
+    sc = score.score_log(lg.t, lg.mode, np.ldexp(est.astype(float), -q.f_T), lg.theta_true)
+    raw = score.score_log(lg.t, lg.mode, lg.y, lg.theta_true)
+    assert sc["after_startup"]["rms"] < 0.6 * raw["after_startup"]["rms"]

@@ -137,6 +137,10 @@ def test_table1_ratios_come_from_the_generated_c(table):
         assert row["sigma_ratio"] == pytest.approx(np.std(em) / np.std(es), rel=1e-12)
         assert row["mean_ratio"] == pytest.approx(abs(np.mean(em)) / abs(np.mean(es)), rel=1e-12)
         assert row["rms_multi"] == pytest.approx(_rms(em), rel=1e-12)
+        late = lg.t - lg.t[0] >= 60.0                     # after start-up: first 60 s dropped
+        assert row["rms_multi_after_startup"] == pytest.approx(_rms(em[late]), rel=1e-12)
+        assert row["rms_sensor_after_startup"] == pytest.approx(_rms((lg.y - lg.theta_true)[late]),
+                                                                rel=1e-12)
         assert row["max_multi"] == pytest.approx(np.max(np.abs(em)), rel=1e-12)
         assert row["rms_sensor"] == pytest.approx(_rms(lg.y - lg.theta_true), rel=1e-12)
         fl = reference.run_float(res.results["multi"].quantized, lg.y[0], lg.mode, lg.u, lg.y,
@@ -159,7 +163,9 @@ def test_table1_outputs(table):
         rows = list(csv.reader(fh))
     assert tuple(rows[0]) == paper.CSV_COLUMNS == (
         "dataset", "sigma_ratio", "mean_ratio", "rms_sensor", "rms_modelfree", "rms_single",
-        "rms_multi", "max_multi", "rms_fixed_vs_float")
+        "rms_multi", "max_multi", "rms_fixed_vs_float", "rms_ratio_sensor_over_multi",
+        "rms_sensor_after_startup", "rms_modelfree_after_startup", "rms_single_after_startup",
+        "rms_multi_after_startup", "max_multi_after_startup")
     assert [r[0] for r in rows[1:]] == ["public_set1", "public_set2", "total"]
     assert all(math.isfinite(float(x)) for r in rows[1:] for x in r[1:])
     html = (work / "report.html").read_text()

@@ -32,7 +32,6 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
-import json
 import math
 import os
 import time
@@ -48,6 +47,7 @@ from scipy.signal import lfilter
 from ..core import spec as _spec
 from ..atomic import atomic_file
 from .data import Log, load_log
+from .toml_writer import document as _toml
 from ..errors import DesignError
 
 REL_STD_MAX = 0.5        # refuse a parameter whose relative 1-sigma exceeds this
@@ -644,15 +644,15 @@ def _uncertainty(prob: "_Problem", x: np.ndarray, r: np.ndarray):
     return np.sqrt(var), colnorm
 
 
-def _solve(prob: _Problem, starts: list):
+def _solve(prob: _Problem, starts: list, ftol: float = 1e-8):
     """Best least-squares solution over the starts (log-parameter bounds
-    around the problem's start values)."""
+    around the problem's start values); ``ftol`` as in least_squares."""
     lo, hi = prob.bounds(prob.start())
     best = None
     for xs in starts:
         xs = np.clip(xs, lo + 1e-12, hi - 1e-12)
         sol = least_squares(prob.residuals, xs, bounds=(lo, hi), x_scale="jac", method="trf",
-                            max_nfev=100 * (prob.size + 1))
+                            max_nfev=100 * (prob.size + 1), ftol=ftol)
         if best is None or sol.cost < best.cost:
             best = sol
     return best
@@ -685,7 +685,7 @@ def _refusal(net, prob, bad, rel, colnorm, at_bound, N, rel_std_max) -> DesignEr
 
 
 def _fit(template, logs, N, free, use_truth, x0_mode, n_starts, seed, rel_std_max, prune=True,
-         fix=()):
+         fix=(), ftol=1e-8):
     """One fit with N nodes. Returns (problem, x, residuals, std, info);
     ``std`` (size of x) is relative for the log-parameters.
 
@@ -711,7 +711,7 @@ def _fit(template, logs, N, free, use_truth, x0_mode, n_starts, seed, rel_std_ma
         xs[:nf] += rng.normal(0.0, math.log(2.0), nf)  # factor-of-2 spread
         starts.append(xs)
     t0 = time.perf_counter()
-    best = _solve(prob, starts)
+    best = _solve(prob, starts, ftol)
     nfev, x, pruned = best.nfev, best.x, []
     while True:
         r = prob.residuals(x)
@@ -742,7 +742,7 @@ def _fit(template, logs, N, free, use_truth, x0_mode, n_starts, seed, rel_std_ma
         keep = [j for j in range(nf) if j not in gone]
         x = np.concatenate([x[keep], x[nf:]])
         prob = _Problem(net, [prob.free[j] for j in keep], lds, Ts, use_truth)
-        sol = _solve(prob, [x])
+        sol = _solve(prob, [x], ftol)
         x, nfev = sol.x, nfev + sol.nfev
     info = dict(nfev=nfev, elapsed=time.perf_counter() - t0, cost=float(0.5 * r @ r),
                 starts=len(starts), use_truth=use_truth, pruned=tuple(pruned))
@@ -883,7 +883,7 @@ def identify(logs: Sequence[Log], template, nodes: int | str | None = None, free
              use_truth: bool = True, x0: str = "auto", validation: Log | None = None,
              n_starts: int = 1, seed: int = 0, rel_std_max: float = REL_STD_MAX,
              max_nodes: int = MAX_AUTO_NODES, fix: Iterable[str] = (),
-             prune: bool = True) -> IdentResult:
+             prune: bool = True, ftol: float = 1e-8) -> IdentResult:
     """Gray-box fit of the template's thermal network to operation logs.
 
     logs : list of :class:`pydesign.studies.data.Log` (Ts of the template; mode ids
@@ -909,6 +909,8 @@ def identify(logs: Sequence[Log], template, nodes: int | str | None = None, free
     prune : a loss/conductance the fit drives below 1 % of its start with
         relative std > rel_std_max is fixed at 0 and the fit repeated
         (reported) instead of refused; False refuses it too.
+    ftol : relative cost tolerance of least_squares (a coarser one, e.g.
+        1e-5, for the many fits of a validation).
 
     Raises DesignError (one line) on unusable logs and on parameters the
     data cannot identify (mode absent, heater never on, confounded or
@@ -935,7 +937,7 @@ def identify(logs: Sequence[Log], template, nodes: int | str | None = None, free
         if isinstance(nodes, bool) or not isinstance(nodes, (int, np.integer)):
             raise DesignError(f"nodes must be an integer or 'auto', not {nodes!r}")
         prob, x, r, sd, info = _fit(template, logs, int(nodes), free, use_truth, x0, n_starts,
-                                    seed, rel_std_max, prune, fix)
+                                    seed, rel_std_max, prune, fix, ftol)
         return _result(template, prob, x, r, sd, info, int(nodes))
 
 
@@ -987,62 +989,7 @@ def _identify_auto(logs, template, free, use_truth, x0, validation, n_starts, se
 
 
 # --------------------------------------------------------------------------
-# TOML output
-
-def _tfloat(v: float) -> str:
-    if not math.isfinite(v):
-        raise DesignError(f"cannot write non-finite value {v}")
-    s = f"{v:.6g}"
-    return s if any(c in s for c in ".en") else s + ".0"
-
-
-def _tval(v) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, int):
-        return str(v)
-    if isinstance(v, float):
-        return _tfloat(v)
-    if isinstance(v, str):
-        return json.dumps(v)
-    if isinstance(v, dict):
-        return "{ " + ", ".join(f"{k} = {_tval(x)}" for k, x in v.items()) + " }"
-    if isinstance(v, (list, tuple)):
-        if v and all(isinstance(x, dict) for x in v):
-            return "[\n" + "".join(f"  {_tval(x)},\n" for x in v) + "]"
-        return "[" + ", ".join(_tval(x) for x in v) + "]"
-    raise DesignError(f"cannot write {type(v).__name__} value to TOML")
-
-
-def _toml(doc: dict, header: Sequence[str] = ()) -> str:
-    """Serialize the design-file dict: scalars, then [tables], then
-    [[modes]] (arrays of tables) -- the schema's shapes only."""
-    lines = [f"# {h}" for h in header]
-    tables, arrays = {}, {}
-    for k, v in doc.items():
-        if isinstance(v, dict):
-            tables[k] = v
-        elif isinstance(v, list) and v and all(isinstance(x, dict) for x in v) and k == "modes":
-            arrays[k] = v
-        else:
-            lines.append(f"{k} = {_tval(v)}")
-    order = ["thermal"] + [k for k in tables if k != "thermal"]
-    for k in order:
-        if k not in tables:
-            continue
-        if k == "thermal":
-            lines += ["", f"[{k}]"] + [f"{kk} = {_tval(vv)}" for kk, vv in tables[k].items()]
-            for ak, av in arrays.items():
-                for item in av:
-                    lines += ["", f"[[{ak}]]"] + [f"{kk} = {_tval(vv)}" for kk, vv in item.items()]
-        else:
-            lines += ["", f"[{k}]"] + [f"{kk} = {_tval(vv)}" for kk, vv in tables[k].items()]
-    if "thermal" not in tables:
-        for ak, av in arrays.items():
-            for item in av:
-                lines += ["", f"[[{ak}]]"] + [f"{kk} = {_tval(vv)}" for kk, vv in item.items()]
-    return "\n".join(lines) + "\n"
-
+# TOML output (the writer: toml_writer.py)
 
 def write_toml(result: IdentResult, template, path: str | Path) -> str:
     """Write a complete design TOML for the fitted model (atomically).

@@ -61,6 +61,8 @@ from scipy.signal import lfilter, lfilter_zi
 
 from . import data as _data
 from . import identify as _identify
+from . import score as _score
+from .toml_writer import value_exact as _tv
 from ..core import model as _model
 from ..core import pipeline as _pipeline
 from ..core import reference as _reference
@@ -370,7 +372,9 @@ PAPER_TABLE1 = {"sigma_ratio": [0.964, 1.29, 0.598, 0.726, 0.744, 0.846, 0.846, 
                 "mean_ratio": [1.052, 1.144, 0.457, 0.236, 0.412, 0.0318, 0.201, 0.201, 0.568]}
 TARGETS = {"sigma_ratio": 0.75, "mean_ratio": 0.57, "sensor_over_multi": 2.0}
 CSV_COLUMNS = ("dataset", "sigma_ratio", "mean_ratio", "rms_sensor", "rms_modelfree", "rms_single",
-               "rms_multi", "max_multi", "rms_fixed_vs_float")
+               "rms_multi", "max_multi", "rms_fixed_vs_float", "rms_ratio_sensor_over_multi",
+               "rms_sensor_after_startup", "rms_modelfree_after_startup",
+               "rms_single_after_startup", "rms_multi_after_startup", "max_multi_after_startup")
 
 #: Region and objective used by default: the best of ``select_region``'s
 #: grid (multi-mode RMS on public_train_1/2, ``--sensor gain``); see README.
@@ -474,25 +478,6 @@ def identify_models(train, template, sensor: str = "gain", nodes: int | None = N
         raise DesignError("the merged training logs identify no single-mode model with 1.."
                           f"{N} nodes: {notes[-1]}")
     return {"sensor": sf, "g": g, "T": T, "multi": multi, "single": single, "notes": notes}
-
-
-def _tv(v) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, (int, np.integer)):
-        return str(int(v))
-    if isinstance(v, (float, np.floating)):
-        v = float(v)
-        if not math.isfinite(v):
-            raise DesignError(f"cannot write non-finite value {v} to a design file")
-        return repr(v)
-    if isinstance(v, str):
-        return json.dumps(v)
-    if isinstance(v, dict):
-        return "{ " + ", ".join(f"{k} = {_tv(x)}" for k, x in v.items() if x is not None) + " }"
-    if isinstance(v, (list, tuple)):
-        return "[" + ", ".join(_tv(x) for x in v) + "]"
-    raise DesignError(f"cannot write {type(v).__name__} to a design file")  # pragma: no cover
 
 
 def statespace_toml(thermal_spec, g: float, region: dict, objective: str, prefix: str,
@@ -646,9 +631,16 @@ def _stats(e: np.ndarray) -> dict:
             "max": float(np.max(np.abs(e)))}
 
 
-def _row(name: str, st: dict, dff: np.ndarray) -> dict:
+def _row(name: str, st: dict, dff: np.ndarray, late: dict) -> dict:
+    """One CSV row; ``late`` : estimator -> score.py statistics after start-up."""
     m, s = st["multi"], st["single"]
     return {"dataset": name,
+            "rms_ratio_sensor_over_multi": st["sensor"]["rms"] / m["rms"],
+            "rms_sensor_after_startup": late["sensor"]["rms"],
+            "rms_modelfree_after_startup": late["modelfree"]["rms"],
+            "rms_single_after_startup": late["single"]["rms"],
+            "rms_multi_after_startup": late["multi"]["rms"],
+            "max_multi_after_startup": late["multi"]["max"],
             "sigma_ratio": m["std"] / s["std"] if s["std"] > 0 else float("inf"),
             "mean_ratio": abs(m["mean"]) / abs(s["mean"]) if s["mean"] != 0 else float("inf"),
             "rms_sensor": st["sensor"]["rms"], "rms_modelfree": st["modelfree"]["rms"],
@@ -746,6 +738,7 @@ def run_table1(train_paths, eval_paths, work: str | Path, config: str | Path | N
     t0 = time.perf_counter()
     stats, traces, rows = {}, {}, []
     pool = {k: [] for k in ("multi", "single", "sensor", "modelfree")}
+    pool_runs = {k: [] for k in pool}
     pool_dff = []
     bitexact = True
     for lg in evals:
@@ -770,15 +763,22 @@ def run_table1(train_paths, eval_paths, work: str | Path, config: str | Path | N
                 "sensor": lg.y - lg.theta_true, "modelfree": tr["modelfree"] - lg.theta_true}
         st = {k: _stats(e) for k, e in errs.items()}
         dff = tr["multi"] - tr["multi_float"]
+        late = {}
         for k in pool:
             pool[k].append(errs[k])
+            run = (lg.t, lg.mode, errs[k], np.zeros_like(errs[k]))
+            pool_runs[k].append(run)
+            late[k] = _score.score_logs([run])["after_startup"]
         pool_dff.append(dff)
         stats[lg.name] = st
         traces[lg.name] = tr
-        rows.append(_row(lg.name, st, dff))
+        rows.append(_row(lg.name, st, dff, late))
     st = {k: _stats(np.concatenate(v)) for k, v in pool.items()}
     stats["total"] = st
-    rows.append(_row("total", st, np.concatenate(pool_dff)))
+    mnames = results["multi"].model.mode_names
+    scores = {k: _score.score_logs(v, mnames) for k, v in pool_runs.items()}
+    rows.append(_row("total", st, np.concatenate(pool_dff),
+                     {k: v["after_startup"] for k, v in scores.items()}))
     timings["run_score_s"] = time.perf_counter() - t0
     timings["total_s"] = time.perf_counter() - t_start
 
@@ -968,7 +968,12 @@ def table1_report(res: Table1Result) -> str:
              f"(x{tot['rms_sensor'] / tot['rms_multi']:.2f}), model-free {tot['rms_modelfree']:.2f} K, "
              f"single model {tot['rms_single']:.2f} K. Fixed-vs-float: RMS "
              f"{tot['rms_fixed_vs_float']:.2g} K (certified bound "
-             f"{res.results['multi'].certificate.estimate_error_bound:.2g} K).")
+             f"{res.results['multi'].certificate.estimate_error_bound:.2g} K). After start-up "
+             f"(first 60 s of each log dropped, score.py): multi-mode {tot['rms_multi_after_startup']:.2f} K "
+             f"vs raw sensor {tot['rms_sensor_after_startup']:.2f} K (x"
+             f"{tot['rms_sensor_after_startup'] / tot['rms_multi_after_startup']:.2f}), model-free "
+             f"{tot['rms_modelfree_after_startup']:.2f} K, single model "
+             f"{tot['rms_single_after_startup']:.2f} K.")
     rep.figure(_fig_bars(res, plt), "Figs. 15/16: mean and standard deviation of the estimation "
                                     "error per data set (same axis)")
     rep.figure(_fig_rms(res, plt), "RMS error per data set and estimator (log scale)")
@@ -1039,9 +1044,10 @@ def write_table1(res: Table1Result, folder: Path) -> None:
 
 
 def summary_lines(res: Table1Result) -> list:
-    lines = [f"{'dataset':<14}" + "".join(f"{c:>19}" for c in CSV_COLUMNS[1:])]
+    w = {c: max(11, len(c) + 1) for c in CSV_COLUMNS[1:]}
+    lines = [f"{'dataset':<14}" + "".join(f"{c:>{w[c]}}" for c in CSV_COLUMNS[1:])]
     for r in res.rows:
-        lines.append(f"{r['dataset']:<14}" + "".join(f"{r[c]:>19.4g}" for c in CSV_COLUMNS[1:]))
+        lines.append(f"{r['dataset']:<14}" + "".join(f"{r[c]:>{w[c]}.4g}" for c in CSV_COLUMNS[1:]))
     for nm, v, op, t, ok in res.targets:
         lines.append(f"target {'MET   ' if ok else 'MISSED'}: {nm} = {v:.3f} ({op} {t:g})")
     lines.append(f"generated C == integer model on every eval sample: {res.bitexact}; "

@@ -1,0 +1,740 @@
+"""``pydesign fit TRAIN.csv [...] --out DIR [--config TEMPLATE.toml]``: from
+a machine's own training logs to a certified, generated C observer.
+
+Every data-driven choice is made by validation on the training logs only,
+never by a constant tuned on one machine:
+
+1. **Logs** are checked first (one line naming file, line or column; nothing
+   written): columns, finite values, increasing time at the template's
+   ``Ts``, length, a heater that changes, every template mode visited.
+2. **Sensor**: ``T dy/dt = g dtheta - y`` (lag ``T``, DC gain ``g``) fitted
+   thermocouple -> reading (``paper.fit_sensor``); the DC gain is kept when
+   it lowers the reading's residual on the held-out folds (else ``g = 1``).
+3. **Folds**: leave-one-log-out when every log visits every mode, else
+   time-blocked halves of every log.
+4. **Structure**: for N = 1 .. (template nodes) thermal nodes and two sets of
+   per-mode overrides (the template's, or node 0's loss only), the network
+   is fitted (``identify.identify``, sensor fixed) on each fold's training
+   part; an observer is designed for each of a few regions and scored on the
+   held-out part (RMS after start-up, ``score.py``). The regions are tied
+   to the unit's own time scale: guaranteed decay ``alpha`` and fastest pole
+   ``fast`` as multiples of ``1/T``.
+5. **Observer**: for the best structure, the disturbance (offset-free
+   heat-flux state on node 0), the full region grid and the objectives are
+   validated the same way.
+6. **Winner**: the best validated candidate is refitted on all logs and must
+   pass the whole pipeline (observable, certified, fits the words, every
+   node connected); otherwise the next one is tried. ``fit`` never writes a
+   model that ``generate`` refuses.
+
+Outputs: ``DIR/model.toml`` (an ordinary design file), ``DIR/<prefix>/``
+(the generated C), ``DIR/fit.json``, ``DIR/report.html``.
+"""
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Sequence
+
+import numpy as np
+
+from . import data as _data
+from . import identify as _identify
+from . import paper as _paper
+from . import score as _score
+from . import toml_writer as _toml_writer
+from ..core import design as _design
+from ..core import discretize as _discretize
+from ..core import model as _model
+from ..core import pipeline as _pipeline
+from ..core import quantize as _quantize
+from ..core import regions as _regions
+from ..core import spec as _spec
+from ..errors import DesignError
+
+#: The default 5-mode fuser template (mode names and ids, ranges, prefix,
+#: fixed point, start values of the fit); ``--config`` replaces it.
+DEFAULT_TEMPLATE = """name = "fuser unit"
+Ts = 0.1
+
+[thermal]
+nodes = ["roller", "pressure", "frame"]
+C = [70.0, 90.0, 600.0]
+loss = [0.4, 0.05, 0.5]
+couplings = [
+  { a = "roller", b = "pressure", g = 0.5 },
+  { a = "roller", b = "frame", g = 0.1 },
+  { a = "pressure", b = "frame", g = 0.9 },
+]
+heaters = [{ name = "lamp", node = "roller", gain = 0.85, min = 0.0, max = 750.0 }]
+
+[[modes]]
+name = "warmup"
+loss = { roller = 0.3 }
+couplings = [{ a = "roller", b = "pressure", g = 0.4 }]
+
+[[modes]]
+name = "standby"
+
+[[modes]]
+name = "rotation"
+loss = { roller = 0.7 }
+couplings = [{ a = "roller", b = "pressure", g = 1.7 }]
+
+[[modes]]
+name = "feeding"
+loss = { roller = 1.4 }
+couplings = [{ a = "roller", b = "pressure", g = 1.8 }]
+
+[[modes]]
+name = "off"
+heater_gain = { lamp = 0.0 }
+
+[sensor]
+T = 4.0
+min = -20.0
+max = 300.0
+
+[ambient]
+source = "runtime"
+value = 25.0
+min = 0.0
+max = 45.0
+
+[region]
+type = "ellipse"
+c = 0.4
+ra = 0.36
+rb = 0.4
+
+[fixed_point]
+state_bits = 32
+coef_bits = 32
+
+[c]
+prefix = "fuser_obs"
+"""
+
+MIN_LOG_S = 240.0          # a training log shorter than this cannot show start-up + steady modes
+ALPHA_T = (0.05, 0.1, 0.2, 0.4)   # guaranteed decay alpha = x / T  [rad/s]
+FAST_T = (2.0, 4.0, 8.0)          # fastest closed-loop pole c + ra = x / T  [rad/s]
+STRUCT_GRID = tuple((a, f) for a in ALPHA_T for f in FAST_T)   # (alpha*T, fast*T) of step 4
+OBJECTIVES = ("feasibility", "min_gain")
+FOLD_FTOL = 1e-5           # the fold fits only rank candidates: a coarser least-squares stop
+PARSIMONY = 0.01           # a simpler candidate within 1 % of the best validation RMS wins
+
+
+# --------------------------------------------------------------------------
+# logs
+
+def load_training(paths: Sequence[str | Path], template) -> list:
+    """Load and check training logs; one-line DesignError naming the file
+    and the line or column of the first problem."""
+    if not paths:
+        raise DesignError("fit needs at least one training log")
+    names = tuple(h.name for h in template.thermal.heaters)
+    Ts = template.Ts
+    logs = []
+    for p in paths:
+        lg = _data.load_log(p, input_names=names, default_ambient=template.ambient.value)
+        if lg.theta_true is None:
+            raise DesignError(f"{p}: missing column 'theta_true_c' (the thermocouple the fit "
+                              f"scores against)")
+        dt = np.diff(lg.t)
+        bad = np.flatnonzero(~(dt > 0))
+        if bad.size:
+            raise DesignError(f"{p}: line {int(bad[0]) + 3}: column 't_s': time does not increase "
+                              f"({lg.t[bad[0]]:g} -> {lg.t[bad[0] + 1]:g})")
+        bad = np.flatnonzero(np.abs(dt - Ts) > 1e-3 * Ts + 1e-9)
+        if bad.size:
+            raise DesignError(f"{p}: line {int(bad[0]) + 3}: column 't_s': step {dt[bad[0]]:g} s is "
+                              f"not the template's Ts = {Ts:g} s (gap or other sampling)")
+        if lg.t[-1] - lg.t[0] < MIN_LOG_S:
+            raise DesignError(f"{p}: too short ({lg.t[-1] - lg.t[0]:g} s of data; a training log "
+                              f"needs at least {MIN_LOG_S:g} s)")
+        M = len(template.modes)
+        bad = np.flatnonzero(lg.mode >= M)
+        if bad.size:
+            raise DesignError(f"{p}: line {int(bad[0]) + 2}: column 'mode': mode id "
+                              f"{int(lg.mode[bad[0]])} is not in the template (0..{M - 1})")
+        for i, h in enumerate(template.thermal.heaters):
+            if np.ptp(lg.u[:, i]) == 0:
+                col = "u_w" if "u_w" in lg.columns and len(names) == 1 else f"u_{h.name}"
+                raise DesignError(f"{p}: column {col!r}: heater {h.name} never changes "
+                                  f"({lg.u[0, i]:g} throughout); the fit needs heater steps")
+        logs.append(lg)
+    seen = set()
+    for lg in logs:
+        if lg.name in seen:
+            raise DesignError(f"log name {lg.name!r} given twice")
+        seen.add(lg.name)
+    visited = set(np.unique(np.concatenate([lg.mode for lg in logs])).tolist())
+    for k, m in enumerate(template.modes):
+        if k not in visited:
+            raise DesignError(f"{', '.join(str(p) for p in paths)}: column 'mode': mode {k} "
+                              f"({m.name}) never occurs in the training logs")
+    return logs
+
+
+def _slice(lg, a: int, b: int, tag: str):
+    return dataclasses.replace(lg, name=f"{lg.name}{tag}", t=lg.t[a:b], mode=lg.mode[a:b],
+                               u=lg.u[a:b], y=lg.y[a:b], ambient=lg.ambient[a:b],
+                               theta_true=lg.theta_true[a:b])
+
+
+def folds(logs: list, n_modes: int, kind: str = "halves") -> tuple[str, list]:
+    """Validation folds ``[(train logs, held-out logs)]``.
+
+    kind : "halves" (default): two time-blocked folds -- the first halves of
+        every log are fitted and the second halves held out, then the
+        reverse; every log's excitation is in both folds (one log alone
+        under-determines a multi-node network: its fits run to their
+        bounds). "logs": leave-one-log-out (two or more logs)."""
+    if kind == "logs":
+        if len(logs) < 2:
+            raise DesignError("leave-one-log-out validation needs two or more training logs")
+        return "leave-one-log-out", [([x for x in logs if x is not lg], [lg]) for lg in logs]
+    halves = [(_slice(lg, 0, len(lg.t) // 2, "[1st half]"), _slice(lg, len(lg.t) // 2, len(lg.t),
+                                                                  "[2nd half]")) for lg in logs]
+    return "time-blocked halves", [([h[1] for h in halves], [h[0] for h in halves]),
+                                   ([h[0] for h in halves], [h[1] for h in halves])]
+
+
+# --------------------------------------------------------------------------
+# candidates
+
+@dataclass
+class Candidate:
+    """One validated configuration (structure + observer settings)."""
+
+    nodes: int
+    overrides: str              # "template" or "loss0"
+    disturbance: bool
+    region: dict
+    objective: str
+    score: float = math.nan     # validation RMS after start-up [K] (nan: failed)
+    per_fold: list = field(default_factory=list)
+    note: str = ""
+
+    def label(self) -> str:
+        r = self.region
+        return (f"N={self.nodes} overrides={self.overrides} disturbance={'yes' if self.disturbance else 'no'} "
+                f"region=ellipse(c={r['c']:.4g},ra={r['ra']:.4g},rb={r['rb']:.4g}) {self.objective}")
+
+    def key(self) -> tuple:
+        return (self.nodes, self.overrides, self.disturbance, self.region["c"], self.region["ra"],
+                self.objective)
+
+
+def region_from(alpha: float, fast: float) -> dict:
+    """Ellipse with guaranteed decay ``alpha = c - ra`` and fastest pole
+    ``fast = c + ra`` [rad/s]; ``rb = c``."""
+    c, ra = (alpha + fast) / 2, (fast - alpha) / 2
+    return {"type": "ellipse", "c": float(f"{c:.6g}"), "ra": float(f"{ra:.6g}"),
+            "rb": float(f"{c:.6g}")}
+
+
+def _override_template(template, overrides: str):
+    """The template with only node 0's per-mode loss overridden ("loss0"):
+    per-mode couplings and capacities dropped (heater gains, e.g. a relay
+    that is open in a mode, are kept)."""
+    if overrides == "template":
+        return template
+    n0 = template.thermal.nodes[0]
+    modes = []
+    for m in template.modes:
+        d = {"name": m.name, "heater_gain": dict(m.heater_gain)}
+        if n0 in m.loss or m.couplings or m.C:
+            d["loss"] = {n0: m.loss.get(n0, template.thermal.loss[0])}
+        modes.append(d)
+    return _paper._with(template, modes=modes)
+
+
+def fit_network(template, logs, N: int, overrides: str, strict: bool, ftol: float = FOLD_FTOL):
+    """``identify`` with the sensor fixed. ``strict``: refuse parameters the
+    logs cannot pin down (the final fit); else keep every parameter (folds;
+    overrides of modes the fold does not visit stay at their start)."""
+    template = _override_template(template, overrides)
+    net, idx = _identify._make_net(template, N, None, logs)
+    seen = {template.modes[k].name for k in np.unique(np.concatenate([lg.mode for lg in logs]))}
+    modes = {m.name for m in template.modes}
+    free = [net.names[i] for i in idx if net.names[i] != "T"
+            and not (net.names[i].split(".")[0] in modes and net.names[i].split(".")[0] not in seen)]
+    return _identify.identify(logs, template, nodes=N, free=free, fix=[],
+                              rel_std_max=_identify.REL_STD_MAX if strict else math.inf,
+                              prune=strict, ftol=ftol)
+
+
+def connected(spec) -> bool:
+    """Every node joined to node 0 through positive conductances in every mode."""
+    th = spec.thermal
+    idx = {n: i for i, n in enumerate(th.nodes)}
+    for m in spec.modes:
+        g = {frozenset((c.a, c.b)): c.g for c in th.couplings}
+        g.update({frozenset((c.a, c.b)): c.g for c in m.couplings})
+        seen, todo = {0}, [0]
+        while todo:
+            i = todo.pop()
+            for pair, v in g.items():
+                a, b = (idx[x] for x in pair)
+                if v > 0 and i in (a, b):
+                    j = b if i == a else a
+                    if j not in seen:
+                        seen.add(j)
+                        todo.append(j)
+        if len(seen) != len(th.nodes):
+            return False
+    return True
+
+
+def observer_spec(template, ir, T: float, g: float, disturbance: bool, region: dict,
+                  objective: str):
+    """The design-file Spec of a fitted network with the sensor, disturbance
+    and observer settings."""
+    raw = ir.spec.model_dump(exclude_none=True)
+    raw["modes"] = [{k: v for k, v in m.items() if v not in ({}, [])} for m in raw["modes"]]
+    raw["sensor"] = {**raw["sensor"], "T": float(T), "gain": float(g)}
+    if disturbance:
+        raw["disturbance"] = {"node": ir.spec.thermal.nodes[0]}
+    else:
+        raw.pop("disturbance", None)
+    raw["region"] = dict(region)
+    raw["design"] = {**raw.get("design", {}), "objective": objective}
+    return _spec.Spec.model_validate(raw)
+
+
+def float_observer(sp):
+    """Design only (no quantization): ``(F, G, estimate index)`` of the
+    absolute-temperature observer, or DesignError."""
+    mdl = _model.build(sp)
+    sd = _discretize.discretize(mdl)
+    reg = _regions.region_from_dict(sp.region.model_dump())
+    d = sp.design
+    des = _design.design(sd, reg, method=d.method, objective=d.objective, margin=d.margin,
+                         solver=d.solver)
+    F, G = _quantize.observer_matrices(sd, des)
+    return F, G, mdl.estimate_index
+
+
+def run_observer(F, G, e: int, lg) -> np.ndarray:
+    """Float run of ``xa+ = F xa + G [u; y; a]`` from ``xa = y0 1``; estimate
+    before each step (the trajectory convention of ``reference.py``)."""
+    n = F.shape[1]
+    W = np.column_stack([lg.u, lg.y, lg.ambient])
+    x = np.full(n, float(lg.y[0]))
+    est = np.empty(len(lg.y))
+    mode = lg.mode
+    for k in range(len(est)):
+        est[k] = x[e]
+        m = mode[k]
+        x = F[m] @ x + G[m] @ W[k]
+    return est
+
+
+def _val_rms(runs) -> float:
+    return _score.score_logs(runs)["after_startup"]["rms"]
+
+
+# --------------------------------------------------------------------------
+# the fit
+
+@dataclass
+class FitResult:
+    """Everything ``fit`` writes. ``winner`` : Candidate; ``text`` : the
+    model.toml text; ``result`` : PipelineResult; ``candidates`` : every
+    Candidate tried (validated); ``validation`` : per-mode scores and
+    traces of the winner on the held-out folds."""
+
+    winner: Candidate
+    text: str
+    result: object
+    candidates: list
+    sensor: dict
+    fold_kind: str
+    ident: object
+    validation: dict
+    train_score: dict
+    timings: dict
+    train_names: tuple
+    notes: list
+
+
+def _progress(msg: str) -> None:
+    print(f"fit: {msg}", file=sys.stderr, flush=True)
+
+
+def fit(train_paths: Sequence[str | Path], config: str | Path | None = None,
+        progress: Callable[[str], None] | None = _progress, grid: dict | None = None) -> FitResult:
+    """Run the whole fit (see the module doc); nothing is written here.
+
+    grid : optional overrides of the candidate grid, keys ``nodes`` (list of
+        N), ``overrides``, ``alpha_T``, ``fast_T``, ``struct_grid``,
+        ``objectives``, ``disturbance`` (list of bool) -- for tests.
+    """
+    say = progress or (lambda m: None)
+    t_start = time.perf_counter()
+    timings, notes = {}, []
+    if config is None:
+        text = DEFAULT_TEMPLATE
+        template = _spec.parse(text, "default fuser template")
+    else:
+        template, _ = _spec.load(config)
+    if template.thermal is None:
+        raise DesignError(f"{config}: fit needs a [thermal] template")
+    train = load_training(train_paths, template)
+    Ts = template.Ts
+    M = len(template.modes)
+    mode_names = [m.name for m in template.modes]
+    grid = dict(grid or {})
+
+    # 2. sensor
+    t0 = time.perf_counter()
+    say("sensor fit (lag and DC gain)")
+    sf = _paper.fit_sensor(train, Ts, template.sensor.T or 4.0)
+    fold_kind, fls = folds(train, M)
+    res_gain, res_unit = [], []
+    for tr, ho in fls:
+        s = _paper.fit_sensor(tr, Ts, sf.T)
+        for lg in ho:
+            res_gain.append(_paper._sensor_pred(s.T, s.g, lg, Ts) - lg.y)
+            res_unit.append(_paper._sensor_pred(s.T_unit, 1.0, lg, Ts) - lg.y)
+    rg, ru = _paper._rms(np.concatenate(res_gain)), _paper._rms(np.concatenate(res_unit))
+    use_gain = rg < ru
+    T, g = (sf.T, sf.g) if use_gain else (sf.T_unit, 1.0)
+    sensor = {"T_s": T, "gain": g, "fit": dataclasses.asdict(sf), "validation_rms_gain": rg,
+              "validation_rms_unit": ru, "model": "gain" if use_gain else "unit"}
+    say(f"sensor: T = {T:.3f} s, gain = {g:.4f} (held-out reading RMS {rg:.3f} K with a DC gain, "
+        f"{ru:.3f} K without); folds: {fold_kind}")
+    timings["sensor_s"] = time.perf_counter() - t0
+    tm = _paper._with(template, sensor={"T": T})
+    corr = lambda logs: [_paper._corrected(lg, g) for lg in logs]   # noqa: E731
+
+    # 4. structure
+    t0 = time.perf_counter()
+    Nt = len(template.thermal.nodes)
+    node_list = list(grid.get("nodes", range(1, Nt + 1)))
+    over_list = list(grid.get("overrides", ("template", "loss0")))
+    struct_grid = grid.get("struct_grid", STRUCT_GRID)
+    fold_models = {}
+    cands = []
+
+    def validate(c: Candidate) -> Candidate:
+        runs, per = [], []
+        for f, (tr, ho) in enumerate(fls):
+            ir = fold_models.get((c.nodes, c.overrides, f))
+            if ir is None:
+                c.note = "fold fit failed"
+                return c
+            try:
+                sp = observer_spec(tm, ir, T, g, c.disturbance, c.region, c.objective)
+                F, G, e = float_observer(sp)
+            except DesignError as err:
+                c.note = f"fold {f + 1}: {str(err)[:160]}"
+                return c
+            fr = [(lg.t, lg.mode, run_observer(F, G, e, lg), lg.theta_true) for lg in ho]
+            per.append(_val_rms(fr))
+            runs += fr
+        c.score = _val_rms(runs)
+        c.per_fold = per
+        return c
+
+    for N in node_list:
+        for ov in over_list:
+            if ov == "loss0" and (N == 1 or not any(m.couplings or m.C for m in template.modes)):
+                continue   # one node lumps the couplings into the losses: same as the template
+            ok = True
+            for f, (tr, ho) in enumerate(fls):
+                say(f"structure N = {N}, overrides {ov}: network fit on fold {f + 1}/{len(fls)}")
+                # as the final fit (unidentifiable parameters pruned or refused);
+                # a fold too short for that keeps every parameter instead
+                try:
+                    fold_models[(N, ov, f)] = fit_network(tm, corr(tr), N, ov, strict=True)
+                except DesignError:
+                    try:
+                        fold_models[(N, ov, f)] = fit_network(tm, corr(tr), N, ov, strict=False)
+                    except DesignError as e:
+                        notes.append(f"N = {N}, overrides {ov}, fold {f + 1}: {e}")
+                        ok = False
+                        break
+            if not ok:
+                continue
+            for at, ft in struct_grid:
+                c = validate(Candidate(N, ov, False, region_from(at / T, ft / T), "feasibility"))
+                cands.append(c)
+            best = min((c.score for c in cands if c.nodes == N and c.overrides == ov
+                        and math.isfinite(c.score)), default=math.nan)
+            say(f"structure N = {N}, overrides {ov}: best validation RMS {best:.3f} K")
+    timings["structure_s"] = time.perf_counter() - t0
+    ok = [c for c in cands if math.isfinite(c.score)]
+    if not ok:
+        raise DesignError("fit: no structure gave a feasible observer on the validation folds ("
+                          + (notes[-1] if notes else cands[-1].note if cands else "no candidate") + ")")
+
+    # 5. observer settings for the best structure: disturbance and objectives
+    t0 = time.perf_counter()
+    ranked = sorted(ok, key=lambda c: c.score)
+    structs = []
+    for c in ranked:
+        if (c.nodes, c.overrides) not in structs:
+            structs.append((c.nodes, c.overrides))
+    done = {c.key() for c in cands}
+    for N, ov in structs[:1]:
+        for dist in grid.get("disturbance", (False, True)):
+            say(f"observer grid for N = {N}, overrides {ov}, disturbance {'yes' if dist else 'no'}")
+            for at in grid.get("alpha_T", ALPHA_T):
+                for ft in grid.get("fast_T", FAST_T):
+                    c = Candidate(N, ov, dist, region_from(at / T, ft / T), "feasibility")
+                    if c.key() not in done:
+                        done.add(c.key())
+                        cands.append(validate(c))
+            okd = [c for c in cands if (c.nodes, c.overrides, c.disturbance) == (N, ov, dist)
+                   and math.isfinite(c.score)]
+            if okd:
+                b = min(okd, key=lambda c: c.score)
+                for obj in grid.get("objectives", OBJECTIVES):
+                    c = Candidate(N, ov, dist, b.region, obj)
+                    if c.key() not in done:
+                        done.add(c.key())
+                        cands.append(validate(c))
+    timings["observer_s"] = time.perf_counter() - t0
+
+    # 6. the winner: best validated candidate passing the full pipeline
+    t0 = time.perf_counter()
+    ok = [c for c in cands if math.isfinite(c.score)]
+    best = min(c.score for c in ok)
+
+    def cost(c):  # simplicity breaks near-ties: fewer nodes, no disturbance, fewer overrides
+        near = c.score <= best * (1 + PARSIMONY)
+        return (0 if near else 1, (c.nodes, c.disturbance, c.overrides != "loss0") if near else (),
+                c.score)
+
+    full_models = {}
+    winner = result = text = ident = None
+    for c in sorted(ok, key=cost):
+        st = (c.nodes, c.overrides)
+        if st not in full_models:
+            say(f"final network fit on all logs: N = {c.nodes}, overrides {c.overrides}")
+            try:
+                full_models[st] = fit_network(tm, corr(train), c.nodes, c.overrides, strict=True,
+                                              ftol=1e-8)
+            except DesignError as e:
+                full_models[st] = e
+        ir = full_models[st]
+        if isinstance(ir, DesignError):
+            c.note = f"final fit refused: {str(ir)[:160]}"
+            continue
+        if not connected(ir.spec):
+            c.note = "final fit disconnects a node (a conductance pruned to 0)"
+            continue
+        say(f"pipeline for {c.label()}")
+        try:
+            sp = observer_spec(tm, ir, T, g, c.disturbance, c.region, c.objective)
+            txt = model_toml(sp, template, c, ir, sensor, train, fold_kind)
+            res = _paper.run_design_text(txt, "model.toml")
+        except DesignError as e:
+            c.note = f"pipeline refused: {str(e)[:160]}"
+            continue
+        if not res.certificate.certified:
+            c.note = "not certified"
+            continue
+        winner, result, text, ident = c, res, txt, ir
+        break
+    timings["final_s"] = time.perf_counter() - t0
+    if winner is None:
+        raise DesignError("fit: no validated candidate passes the full pipeline ("
+                          + "; ".join(sorted({c.note for c in ok if c.note}))[:300] + ")")
+    say(f"winner: {winner.label()}, validation RMS {winner.score:.3f} K")
+
+    # validation traces of the winner (fold models), training score of the final model
+    val_runs, traces = [], {}
+    for f, (tr, ho) in enumerate(fls):
+        sp = observer_spec(tm, fold_models[(winner.nodes, winner.overrides, f)], T, g,
+                           winner.disturbance, winner.region, winner.objective)
+        F, G, e = float_observer(sp)
+        for lg in ho:
+            est = run_observer(F, G, e, lg)
+            val_runs.append((lg.t, lg.mode, est, lg.theta_true))
+            traces[lg.name] = {"t": lg.t, "mode": lg.mode, "theta": lg.theta_true, "y": lg.y,
+                               "est": est}
+    validation = {"score": _score.score_logs(val_runs, mode_names),
+                  "raw": _score.score_logs([(lg.t, lg.mode, lg.y, lg.theta_true) for lg in train],
+                                           mode_names),
+                  "traces": traces}
+    from ..core import reference as _reference
+    q = result.quantized
+    tr_runs = [(lg.t, lg.mode, _reference.run_float(q, float(lg.y[0]), lg.mode, lg.u, lg.y,
+                                                   lg.ambient)[0], lg.theta_true) for lg in train]
+    timings["total_s"] = time.perf_counter() - t_start
+    return FitResult(winner=winner, text=text, result=result, candidates=cands, sensor=sensor,
+                     fold_kind=fold_kind, ident=ident, validation=validation,
+                     train_score=_score.score_logs(tr_runs, mode_names), timings=timings,
+                     train_names=tuple(lg.name for lg in train), notes=notes)
+
+
+# --------------------------------------------------------------------------
+# outputs
+
+def model_toml(sp, template, c: Candidate, ir, sensor: dict, train, fold_kind: str) -> str:
+    """The design file of the winner (a ``[thermal]`` file: generate,
+    simulate and sweep accept it)."""
+    doc = sp.model_dump(exclude_none=True)
+    th = {k: doc["thermal"][k] for k in ("nodes", "C", "loss", "couplings", "heaters")
+          if doc["thermal"].get(k) not in (None, [])}
+    modes = [{k: v for k, v in m.items() if v not in ({}, [])} for m in doc["modes"]]
+    out = {"name": template.name, "Ts": doc["Ts"], "thermal": th, "modes": modes}
+    for k in ("sensor", "disturbance", "ambient", "region", "design", "fixed_point", "c"):
+        if k in doc:
+            out[k] = doc[k]
+    header = [f"Made by pydesign fit from {', '.join(lg.name for lg in train)} (training logs only).",
+              f"Sensor: T dy/dt = gain * dtheta - y, T = {sensor['T_s']:.4g} s, gain = "
+              f"{sensor['gain']:.4g} ({sensor['model']} chosen on held-out folds).",
+              f"Chosen by validation ({fold_kind}, RMS after the first 60 s of each held-out log): "
+              f"N = {c.nodes} nodes, per-mode overrides: {c.overrides}, disturbance state: "
+              f"{'yes' if c.disturbance else 'no'}, objective {c.objective},",
+              f"  region c - ra = {c.region['c'] - c.region['ra']:.4g} rad/s (guaranteed decay), "
+              f"c + ra = {c.region['c'] + c.region['ra']:.4g} rad/s (fastest pole); "
+              f"validation RMS {c.score:.3f} K.",
+              "Open-loop fit RMS [K] per log (theta = node 0 vs thermocouple, y = sensor): "
+              + ", ".join(f"{k} {v['theta']:.3f}/{v['y']:.3f}" for k, v in ir.rms_per_log.items())]
+    if ir.pruned:
+        header.append(f"Fitted to ~0 and fixed at 0: {', '.join(ir.pruned)}")
+    text = _toml_writer.document(out, header)
+    _model.build(_spec.parse(text, "model.toml"))
+    return text
+
+
+def _jsonable(fr: FitResult) -> dict:
+    c = fr.winner
+    r = fr.result
+    return {"format": "pydesign-fit/1", "train": list(fr.train_names), "folds": fr.fold_kind,
+            "sensor": fr.sensor,
+            "winner": {**dataclasses.asdict(c), "label": c.label()},
+            "candidates": [{**dataclasses.asdict(x), "label": x.label()} for x in fr.candidates],
+            "network": {"params": fr.ident.params, "rel_std": fr.ident.rel_std,
+                        "rms_per_log": fr.ident.rms_per_log, "rms_per_mode": fr.ident.rms_per_mode,
+                        "pruned": list(fr.ident.pruned)},
+            "validation_score": fr.validation["score"], "training_raw_score": fr.validation["raw"],
+            "training_score_final_model": fr.train_score,
+            "design": {"rho": r.design.rho, "certified": bool(r.certificate.certified),
+                       "estimate_error_bound_degC": float(r.certificate.estimate_error_bound),
+                       "states": list(r.model.state_names), "prefix": r.prefix},
+            "notes": fr.notes, "timings_s": fr.timings,
+            "definition": "e = estimate - theta_true_c; 'after_startup' drops the first 60 s of "
+                          "each log; pooled = statistics of all samples together"}
+
+
+def report_html(fr: FitResult) -> str:
+    """Self-contained HTML report of the fit."""
+    from . import report as _report
+    import matplotlib.pyplot as plt
+
+    rep = _report.Report("pydesign fit: from training logs to a certified observer")
+    c = fr.winner
+    vs = fr.validation["score"]
+    raw = fr.validation["raw"]
+    rep.text(f"Training logs (all choices): {', '.join(fr.train_names)}. Validation: "
+             f"{fr.fold_kind}; every candidate's observer was designed on the fold's training "
+             f"part and scored on its held-out part (RMS of estimate - thermocouple after the "
+             f"first 60 s of each held-out log, pooled).")
+    rep.heading("Winner")
+    rep.text(f"{c.label()}: validation RMS {c.score:.3f} K (raw sensor on the same logs: "
+             f"{raw['after_startup']['rms']:.3f} K). Why: lowest validation RMS among the "
+             f"candidates that pass the whole pipeline (a simpler candidate within "
+             f"{PARSIMONY:.0%} of the best is preferred).", cls="good")
+    d, cert = fr.result.design, fr.result.certificate
+    rep.text(f"Observer {fr.result.prefix}: states {', '.join(fr.result.model.state_names)}; "
+             f"rho = {d.rho:.6f} per step; certificate "
+             f"{'CERTIFIED' if cert.certified else 'NOT CERTIFIED'}; fixed-vs-float bound "
+             f"{cert.estimate_error_bound:.3g} K.")
+    s = fr.sensor
+    rep.text(f"Sensor: T = {s['T_s']:.4g} s, DC gain {s['gain']:.4g} ({s['model']}; held-out "
+             f"reading RMS {s['validation_rms_gain']:.3f} K with a DC gain vs "
+             f"{s['validation_rms_unit']:.3f} K without).")
+    rep.heading("Validation errors per mode (held-out folds, after start-up) [K]")
+    rows = [["pooled", vs["after_startup"]["rms"], vs["after_startup"]["mean"],
+             vs["after_startup"]["max"], raw["after_startup"]["rms"]]]
+    for nm, st in vs["per_mode"].items():
+        rows.append([nm, st["after_startup"]["rms"], st["after_startup"]["mean"],
+                     st["after_startup"]["max"], raw["per_mode"][nm]["after_startup"]["rms"]])
+    rep.table(["mode", "RMS", "mean", "max |e|", "raw sensor RMS"], rows, fmt="{:.3f}")
+    sw = vs["switches"]
+    rep.text(f"Within {vs['switch_window_s']:g} s after the {sw['count']} mode switches: worst |e| "
+             f"{sw['worst_abs']:.2f} K, mean e {sw['mean_of_means']:+.3f} K (worst |mean| "
+             f"{sw['worst_abs_mean']:.2f} K).")
+    rep.heading("Network residuals per mode (open loop, final fit on all logs) [K]")
+    rep.table(["mode", "theta RMS", "y RMS", "samples"],
+              [[k, v["theta"], v["y"], v["samples"]] for k, v in fr.ident.rms_per_mode.items()
+               if v["samples"]], fmt="{:.3f}")
+    rep.table(["parameter", "value", "rel. std"],
+              [[k, v, f"{fr.ident.rel_std[k]:.2%}" if k in fr.ident.rel_std else
+                ("pruned" if k in fr.ident.pruned else "fixed")] for k, v in fr.ident.params.items()],
+              fmt="{:.5g}")
+    for name, tr in fr.validation["traces"].items():
+        fig, axs = plt.subplots(3, 1, figsize=(11, 6), sharex=True,
+                                gridspec_kw={"height_ratios": [3, 2, 0.8]})
+        axs[0].plot(tr["t"], tr["theta"], "k", lw=1, label="thermocouple")
+        axs[0].plot(tr["t"], tr["y"], color="0.6", lw=0.7, label="raw sensor")
+        axs[0].plot(tr["t"], tr["est"], "C0", lw=0.8, label="estimate (validation)")
+        axs[0].legend(fontsize=7)
+        axs[0].set_ylabel("degC")
+        axs[1].plot(tr["t"], tr["y"] - tr["theta"], color="0.6", lw=0.6, label="raw sensor")
+        axs[1].plot(tr["t"], tr["est"] - tr["theta"], "C0", lw=0.7, label="estimate")
+        axs[1].axhline(0, color="k", lw=0.5)
+        axs[1].set_ylim(-8, 8)
+        axs[1].set_ylabel("error [K]")
+        axs[1].legend(fontsize=7)
+        axs[2].step(tr["t"], tr["mode"], where="post", color="k", lw=0.8)
+        axs[2].set_yticks(range(len(fr.result.model.mode_names)), fr.result.model.mode_names,
+                          fontsize=7)
+        axs[2].set_xlabel("time [s]")
+        for a in axs:
+            a.grid(alpha=0.3)
+        rep.figure(fig, f"held-out {name}: estimate of the fold's observer vs thermocouple")
+        plt.close(fig)
+    rep.heading("Every candidate tried")
+    rep.table(["candidate", "validation RMS [K]", "per fold", "note"],
+              [[x.label(), "-" if not math.isfinite(x.score) else f"{x.score:.3f}",
+                ", ".join(f"{v:.3f}" for v in x.per_fold), x.note]
+               for x in sorted(fr.candidates, key=lambda x: (not math.isfinite(x.score), x.score))])
+    for n in fr.notes:
+        rep.text(n)
+    rep.text("Timings [s]: " + ", ".join(f"{k} {v:.1f}" for k, v in fr.timings.items()))
+    return rep.html()
+
+
+def write(fr: FitResult, folder: Path) -> None:
+    """model.toml, the generated C folder, fit.json, report.html into ``folder``."""
+    from ..codegen import emit as _emit
+
+    folder = Path(folder)
+    (folder / "model.toml").write_text(fr.text)
+    _emit.write(fr.result, folder / fr.result.prefix, allow_uncertified=False)
+    (folder / "fit.json").write_text(json.dumps(_jsonable(fr), indent=1, default=float) + "\n")
+    (folder / "report.html").write_text(report_html(fr), encoding="utf-8")
+
+
+def cli_fit(args) -> int:
+    """``pydesign fit TRAIN.csv [...] --out DIR [--config TEMPLATE.toml]``."""
+    from ..atomic import atomic_dir
+
+    out = Path(args.out)
+    if out.exists() and (not out.is_dir() or (any(out.iterdir()) and not (out / "fit.json").exists())):
+        raise DesignError(f"{out} exists and is not a previous fit output; refusing to replace it")
+    fr = fit(args.train, config=args.config)
+    with atomic_dir(out) as tmp:
+        _paper._plain_mode(tmp)
+        write(fr, tmp)
+    vs = fr.validation["score"]["after_startup"]
+    raw = fr.validation["raw"]["after_startup"]
+    print(f"winner: {fr.winner.label()}")
+    print(f"validation (held-out training folds, after start-up): RMS {vs['rms']:.3f} K, mean "
+          f"{vs['mean']:+.3f} K, max {vs['max']:.2f} K; raw sensor {raw['rms']:.3f} K")
+    print(f"certified: {fr.result.certificate.certified}; time {fr.timings['total_s']:.1f} s")
+    print(f"wrote: {out}/model.toml, {out}/{fr.result.prefix}/, fit.json, report.html")
+    return 0
