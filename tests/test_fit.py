@@ -136,7 +136,8 @@ def test_bad_logs_exit_2(tmp_path, capsys, case, msg):
 ROOT = __import__("pathlib").Path(__file__).resolve().parents[1]
 TRAIN = [ROOT / "examples" / "data" / f"public_train_{i}.csv" for i in (1, 2)]
 SMALL = {"nodes": [1, 2], "overrides": ["loss0"], "struct_grid": [(0.2, 8.0)],
-         "alpha_T": [0.2], "fast_T": [8.0], "disturbance": [False, True], "objectives": ["min_gain"]}
+         "alpha_T": [0.2], "fast_T": [8.0], "disturbance": [False, True], "objectives": ["min_gain", "h2"],
+         "noise_scales": [1.0]}
 
 
 @pytest.fixture(scope="module")

@@ -125,7 +125,8 @@ MIN_LOG_S = 240.0          # a training log shorter than this cannot show start-
 ALPHA_T = (0.05, 0.1, 0.2, 0.4)   # guaranteed decay alpha = x / T  [rad/s]
 FAST_T = (2.0, 4.0, 8.0)          # fastest closed-loop pole c + ra = x / T  [rad/s]
 STRUCT_GRID = tuple((a, f) for a in ALPHA_T for f in FAST_T)   # (alpha*T, fast*T) of step 4
-OBJECTIVES = ("feasibility", "min_gain")
+OBJECTIVES = ("feasibility", "min_gain", "h2")
+NOISE_SCALES = (0.3, 1.0, 3.0, 10.0)    # "h2": factors on the residual-estimated process noise
 FOLD_FTOL = 1e-5           # the fold fits only rank candidates: a coarser least-squares stop
 PARSIMONY = 0.01           # a simpler candidate within 1 % of the best validation RMS wins
 
@@ -218,18 +219,20 @@ class Candidate:
     disturbance: bool
     region: dict
     objective: str
+    noise_scale: float = 1.0    # objective "h2": factor on the residual-estimated process noise
     score: float = math.nan     # validation RMS after start-up [K] (nan: failed)
     per_fold: list = field(default_factory=list)
     note: str = ""
 
     def label(self) -> str:
         r = self.region
+        obj = self.objective + (f"(process noise x{self.noise_scale:g})" if self.objective == "h2" else "")
         return (f"N={self.nodes} overrides={self.overrides} disturbance={'yes' if self.disturbance else 'no'} "
-                f"region=ellipse(c={r['c']:.4g},ra={r['ra']:.4g},rb={r['rb']:.4g}) {self.objective}")
+                f"region=ellipse(c={r['c']:.4g},ra={r['ra']:.4g},rb={r['rb']:.4g}) {obj}")
 
     def key(self) -> tuple:
         return (self.nodes, self.overrides, self.disturbance, self.region["c"], self.region["ra"],
-                self.objective)
+                self.objective, self.noise_scale)
 
 
 def region_from(alpha: float, fast: float) -> dict:
@@ -293,10 +296,41 @@ def connected(spec) -> bool:
     return True
 
 
+def noise_levels(ir, logs, T: float, g: float, Ts: float) -> dict:
+    """Noise levels for the "h2" objective from the fit residuals.
+
+    sensor [degC]: the white part of the reading's residual to the sensor
+    model driven by the thermocouple, ``std(diff(r)) / sqrt(2)``.
+    node [K per step]: ``std`` of the per-step increments of node 0's
+    open-loop residual (how fast the model drifts from the truth); used for
+    every node (the others are not measured). sensor state: 1 % of it.
+    disturbance [K per step]: the node-0 level divided by the node's
+    ``A[0, w]`` Ts (the flux change that explains that drift in one step)."""
+    dy, dth = [], []
+    for lg in logs:
+        r = _paper._sensor_pred(T, g, lg, Ts) - lg.y
+        dy.append(np.diff(r))
+        th, _ = _identify.simulate(ir.spec, lg)
+        dth.append(np.diff(th - lg.theta_true))
+    sy = float(np.std(np.concatenate(dy)) / math.sqrt(2))
+    sn = float(np.std(np.concatenate(dth)))
+    return {"sensor": max(sy, 1e-3), "node": max(sn, 1e-6)}
+
+
+def _process_noise(sp, levels: dict, scale: float) -> list:
+    mdl = _model.build(sp)
+    N = len(sp.thermal.nodes)
+    q = [levels["node"] * scale] * N + [levels["node"] * scale * 0.01]
+    if mdl.n_states > N + 1:   # disturbance w [K]: dtheta_0 = A[0, w] Ts w per step
+        a = float(np.max(np.abs(mdl.A[:, 0, N + 1]))) * sp.Ts
+        q.append(levels["node"] * scale / max(a, 1e-9) * 0.1)
+    return q
+
+
 def observer_spec(template, ir, T: float, g: float, disturbance: bool, region: dict,
-                  objective: str):
+                  objective: str, levels: dict | None = None, noise_scale: float = 1.0):
     """The design-file Spec of a fitted network with the sensor, disturbance
-    and observer settings."""
+    and observer settings (``levels``: :func:`noise_levels`, for "h2")."""
     raw = ir.spec.model_dump(exclude_none=True)
     raw["modes"] = [{k: v for k, v in m.items() if v not in ({}, [])} for m in raw["modes"]]
     raw["sensor"] = {**raw["sensor"], "T": float(T), "gain": float(g)}
@@ -305,7 +339,14 @@ def observer_spec(template, ir, T: float, g: float, disturbance: bool, region: d
     else:
         raw.pop("disturbance", None)
     raw["region"] = dict(region)
-    raw["design"] = {**raw.get("design", {}), "objective": objective}
+    des = {k: v for k, v in raw.get("design", {}).items()
+           if k not in ("process_noise", "sensor_noise", "h2_aggregate")}
+    raw["design"] = {**des, "objective": objective}
+    if objective == "h2":
+        sp = _spec.Spec.model_validate({**raw, "design": {**des, "objective": "feasibility"}})
+        raw["design"].update(process_noise=[float(f"{v:.4g}") for v in
+                                            _process_noise(sp, levels, noise_scale)],
+                             sensor_noise=float(f"{levels['sensor']:.4g}"))
     return _spec.Spec.model_validate(raw)
 
 
@@ -317,7 +358,8 @@ def float_observer(sp):
     reg = _regions.region_from_dict(sp.region.model_dump())
     d = sp.design
     des = _design.design(sd, reg, method=d.method, objective=d.objective, margin=d.margin,
-                         solver=d.solver)
+                         solver=d.solver, process_noise=d.process_noise,
+                         sensor_noise=d.sensor_noise, h2_aggregate=d.h2_aggregate)
     F, G = _quantize.observer_matrices(sd, des)
     return F, G, mdl.estimate_index
 
@@ -421,7 +463,7 @@ def fit(train_paths: Sequence[str | Path], config: str | Path | None = None,
     node_list = list(grid.get("nodes", range(1, Nt + 1)))
     over_list = list(grid.get("overrides", ("template", "loss0")))
     struct_grid = grid.get("struct_grid", STRUCT_GRID)
-    fold_models = {}
+    fold_models, fold_levels = {}, {}
     cands = []
 
     def validate(c: Candidate) -> Candidate:
@@ -432,7 +474,11 @@ def fit(train_paths: Sequence[str | Path], config: str | Path | None = None,
                 c.note = "fold fit failed"
                 return c
             try:
-                sp = observer_spec(tm, ir, T, g, c.disturbance, c.region, c.objective)
+                lv = fold_levels.get((c.nodes, c.overrides, f)) if c.objective == "h2" else None
+                if c.objective == "h2" and lv is None:
+                    lv = fold_levels[(c.nodes, c.overrides, f)] = noise_levels(ir, corr(tr), T, g, Ts)
+                sp = observer_spec(tm, ir, T, g, c.disturbance, c.region, c.objective, lv,
+                                   c.noise_scale)
                 F, G, e = float_observer(sp)
             except DesignError as err:
                 c.note = f"fold {f + 1}: {str(err)[:160]}"
@@ -498,10 +544,11 @@ def fit(train_paths: Sequence[str | Path], config: str | Path | None = None,
             if okd:
                 b = min(okd, key=lambda c: c.score)
                 for obj in grid.get("objectives", OBJECTIVES):
-                    c = Candidate(N, ov, dist, b.region, obj)
-                    if c.key() not in done:
-                        done.add(c.key())
-                        cands.append(validate(c))
+                    for sc in (grid.get("noise_scales", NOISE_SCALES) if obj == "h2" else (1.0,)):
+                        c = Candidate(N, ov, dist, b.region, obj, sc)
+                        if c.key() not in done:
+                            done.add(c.key())
+                            cands.append(validate(c))
     timings["observer_s"] = time.perf_counter() - t0
 
     # 6. the winner: best validated candidate passing the full pipeline
@@ -534,7 +581,9 @@ def fit(train_paths: Sequence[str | Path], config: str | Path | None = None,
             continue
         say(f"pipeline for {c.label()}")
         try:
-            sp = observer_spec(tm, ir, T, g, c.disturbance, c.region, c.objective)
+            lv = noise_levels(ir, corr(train), T, g, Ts) if c.objective == "h2" else None
+            sp = observer_spec(tm, ir, T, g, c.disturbance, c.region, c.objective, lv,
+                               c.noise_scale)
             txt = model_toml(sp, template, c, ir, sensor, train, fold_kind)
             res = _paper.run_design_text(txt, "model.toml")
         except DesignError as e:
@@ -555,7 +604,8 @@ def fit(train_paths: Sequence[str | Path], config: str | Path | None = None,
     val_runs, traces = [], {}
     for f, (tr, ho) in enumerate(fls):
         sp = observer_spec(tm, fold_models[(winner.nodes, winner.overrides, f)], T, g,
-                           winner.disturbance, winner.region, winner.objective)
+                           winner.disturbance, winner.region, winner.objective,
+                           fold_levels.get((winner.nodes, winner.overrides, f)), winner.noise_scale)
         F, G, e = float_observer(sp)
         for lg in ho:
             est = run_observer(F, G, e, lg)
