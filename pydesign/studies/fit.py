@@ -126,7 +126,7 @@ ALPHA_T = (0.05, 0.1, 0.2, 0.4)   # guaranteed decay alpha = x / T  [rad/s]
 FAST_T = (2.0, 4.0, 8.0)          # fastest closed-loop pole c + ra = x / T  [rad/s]
 STRUCT_GRID = tuple((a, f) for a in ALPHA_T for f in FAST_T)   # (alpha*T, fast*T) of step 4
 OBJECTIVES = ("feasibility", "min_gain", "h2")
-NOISE_SCALES = (0.3, 1.0, 3.0, 10.0)    # "h2": factors on the residual-estimated process noise
+NOISE_SCALES = (1.0, 3.0, 10.0, 30.0)    # "h2": factors on the residual-estimated process noise
 FOLD_FTOL = 1e-5           # the fold fits only rank candidates: a coarser least-squares stop
 PARSIMONY = 0.01           # a simpler candidate within 1 % of the best validation RMS wins
 
@@ -549,6 +549,19 @@ def fit(train_paths: Sequence[str | Path], config: str | Path | None = None,
                         if c.key() not in done:
                             done.add(c.key())
                             cands.append(validate(c))
+                # the best objective setting on the next best regions too
+                okd = [c for c in cands if (c.nodes, c.overrides, c.disturbance) == (N, ov, dist)
+                       and math.isfinite(c.score)]
+                top = min(okd, key=lambda c: c.score)
+                regs = []
+                for c in sorted(okd, key=lambda c: c.score):
+                    if c.region not in regs and c.region != top.region:
+                        regs.append(c.region)
+                for reg in regs[:2]:
+                    c = Candidate(N, ov, dist, reg, top.objective, top.noise_scale)
+                    if c.key() not in done:
+                        done.add(c.key())
+                        cands.append(validate(c))
     timings["observer_s"] = time.perf_counter() - t0
 
     # 6. the winner: best validated candidate passing the full pipeline
