@@ -161,7 +161,8 @@ def cmd_demo(args) -> int:
     from .core import pipeline
 
     root = Path(__file__).resolve().parent.parent
-    cfg = Path(args.config) if args.config else root / "examples" / "fuser.toml"
+    # the shipped example is what `pydesign fit` makes from the public training logs
+    cfg = Path(args.config) if args.config else root / "examples" / "fuser_fit.toml"
     trace = Path(args.data) if args.data else root / "examples" / "data" / "public_set3.csv"
     out = Path(args.out)
     result = pipeline.build(cfg)
