@@ -186,3 +186,17 @@ def test_fit_observer_beats_raw_sensor_on_an_eval_log(small_fit):
     sc = score.score_log(lg.t, lg.mode, np.ldexp(est.astype(float), -q.f_T), lg.theta_true)
     raw = score.score_log(lg.t, lg.mode, lg.y, lg.theta_true)
     assert sc["after_startup"]["rms"] < 0.6 * raw["after_startup"]["rms"]
+
+
+def test_simulate_score_prints_after_startup_and_modes(tmp_path, capsys):
+    from pydesign import cli
+
+    data = ROOT / "examples" / "data" / "public_set1.csv"
+    rc = cli.main(["simulate", str(ROOT / "examples" / "fuser_fit.toml"), "--data", str(data),
+                   "--backend", "fixed", "--out", str(tmp_path / "e.csv"), "--score"])
+    out = capsys.readouterr().out
+    assert rc == 0
+    assert "after 60 s" in out and "raw sensor: after 60 s" in out and "mode standby" in out
+    assert "mode switches: worst |e| within 30 s" in out
+    ratio = float(out.split("estimate / raw = ")[1].split(")")[0])
+    assert ratio < 0.5                                  # the fitted example beats the raw sensor
