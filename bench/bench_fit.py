@@ -40,6 +40,7 @@ def main(argv=None) -> int:
     ap.add_argument("--reuse", help="score this existing fit output folder instead of fitting")
     ap.add_argument("--out", help="fit output folder (default build/bench_fit_<unit>)")
     ap.add_argument("--json", help="write the figures here")
+    ap.add_argument("--config", help="template for fit (default: its built-in fuser template)")
     a = ap.parse_args(argv)
     folder = UNITS.get(a.unit.lower(), Path(a.unit))
     train = sorted(glob.glob(str(folder / "*train_*.csv")))
@@ -51,7 +52,8 @@ def main(argv=None) -> int:
     t_fit = None
     if not a.reuse:
         t0 = time.perf_counter()
-        subprocess.run([sys.executable, "-m", "pydesign.cli", "fit", *train, "--out", str(out)],
+        subprocess.run([sys.executable, "-m", "pydesign.cli", "fit", *train, "--out", str(out)]
+                       + (["--config", a.config] if a.config else []),
                        check=True, cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)})
         t_fit = time.perf_counter() - t0
     sp, h = _spec.load(out / "model.toml")

@@ -626,8 +626,8 @@ def fit(train_paths: Sequence[str | Path], config: str | Path | None = None,
             traces[lg.name] = {"t": lg.t, "mode": lg.mode, "theta": lg.theta_true, "y": lg.y,
                                "est": est}
     validation = {"score": _score.score_logs(val_runs, mode_names),
-                  "raw": _score.score_logs([(lg.t, lg.mode, lg.y, lg.theta_true) for lg in train],
-                                           mode_names),
+                  "raw": _score.score_logs([(lg.t, lg.mode, lg.y, lg.theta_true)
+                                            for _, ho in fls for lg in ho], mode_names),
                   "traces": traces}
     from ..core import reference as _reference
     q = result.quantized
@@ -706,8 +706,8 @@ def report_html(fr: FitResult) -> str:
              f"part and scored on its held-out part (RMS of estimate - thermocouple after the "
              f"first 60 s of each held-out log, pooled).")
     rep.heading("Winner")
-    rep.text(f"{c.label()}: validation RMS {c.score:.3f} K (raw sensor on the same logs: "
-             f"{raw['after_startup']['rms']:.3f} K). Why: lowest validation RMS among the "
+    rep.text(f"{c.label()}: validation RMS {c.score:.3f} K (raw sensor: "
+             f"{raw['after_startup']['rms']:.3f} K on the same held-out blocks). Why: lowest validation RMS among the "
              f"candidates that pass the whole pipeline (a simpler candidate within "
              f"{PARSIMONY:.0%} of the best is preferred).", cls="good")
     d, cert = fr.result.design, fr.result.certificate
