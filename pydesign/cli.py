@@ -97,11 +97,29 @@ def cmd_simulate(args) -> int:
     with atomic.atomic_file(args.out) as tmp:
         data.write_csv(tmp, replay.columns(result, rep))
     msg = f"simulated {len(rep.estimate)} steps ({args.backend}) -> {args.out}"
+    if getattr(args, "score", False):
+        from .studies import score
+
+        if log.theta_true is None:
+            raise DesignError(f"{args.data}: --score needs the column 'theta_true_c'")
+        names = result.model.mode_names
+        sc = score.score_log(log.t, log.mode, rep.estimate, log.theta_true, names)
+        raw = score.score_log(log.t, log.mode, log.y, log.theta_true, names)
+        print(msg)
+        for line in score.lines(sc, "estimate", raw):
+            print(line)
+        return 0
     if log.theta_true is not None:
         raw = float(((log.y - log.theta_true) ** 2).mean() ** 0.5)
         msg += f"; RMS error vs truth: estimate {rep.rms_error():.3f} degC, raw sensor {raw:.3f} degC"
     print(msg)
     return 0
+
+
+def cmd_fit(args) -> int:
+    from .studies import fit
+
+    return fit.cli_fit(args)
 
 
 def cmd_check(args) -> int:
@@ -122,7 +140,8 @@ def cmd_demo(args) -> int:
 
     from .resources import example
 
-    cfg = Path(args.config) if args.config else example("fuser.toml")
+    # the shipped example is what `pydesign fit` makes from the public training logs
+    cfg = Path(args.config) if args.config else example("fuser_fit.toml")
     trace = Path(args.data) if args.data else example("data/public_set3.csv")
     out = Path(args.out)
     if not shutil.which(check.compiler()):  # before anything is written
@@ -142,9 +161,14 @@ def cmd_demo(args) -> int:
     print(f"trace      : {trace.name}, {len(est_c)} steps through the generated C; "
           f"max |fixed - float| = {dev:.3g} degC (bound {result.certificate.estimate_error_bound:.3g})")
     if log.theta_true is not None:
-        rms = lambda e: float(np.sqrt(np.mean(e ** 2)))
-        print(f"accuracy   : RMS error vs thermocouple: estimate {rms(est_c - log.theta_true):.2f} degC, "
-              f"raw sensor {rms(log.y - log.theta_true):.2f} degC")
+        from .studies import score
+
+        sc = score.score_log(log.t, log.mode, est_c, log.theta_true)
+        raw = score.score_log(log.t, log.mode, log.y, log.theta_true)
+        print(f"accuracy   : RMS error vs thermocouple: estimate {sc['all']['rms']:.2f} degC, "
+              f"raw sensor {raw['all']['rms']:.2f} degC (all samples); after the first "
+              f"{sc['startup_s']:g} s: estimate {sc['after_startup']['rms']:.2f} degC, raw sensor "
+              f"{raw['after_startup']['rms']:.2f} degC")
     return 0 if rep.ok else 1
 
 
@@ -220,14 +244,25 @@ def make_parser() -> argparse.ArgumentParser:
     s.add_argument("--backend", choices=("float", "fixed", "c"), default="fixed",
                    help="float64 unquantized, bit-exact integer model, or the generated C on the host")
     s.add_argument("--out", required=True, help="output CSV (the log's columns + theta_est_c)")
+    s.add_argument("--score", action="store_true",
+                   help="print the error statistics vs theta_true_c (all samples, after start-up, "
+                        "per mode, after mode switches) next to the raw sensor's")
     s.set_defaults(fn=cmd_simulate)
+    f = sub.add_parser("fit", help="from training logs to a certified observer: structure, sensor, "
+                                   "region and objective chosen by validation")
+    f.add_argument("train", nargs="+", help="training logs (CSV with theta_true_c)")
+    f.add_argument("--out", required=True, help="output folder: model.toml, <prefix>/, fit.json, report.html")
+    f.add_argument("--config", help="template design file (mode names, ranges, prefix, fixed point); "
+                                    "default: a 5-mode fuser template")
+    f.set_defaults(fn=cmd_fit)
     c = sub.add_parser("check", help="build generated C and compare with the integer model")
     c.add_argument("dir", help="an emitted folder (pydesign generate --out DIR)")
     c.add_argument("--steps", type=_int_in(0, 100_000_000), default=100_000,
                    help="random steps to compare (default 100000)")
     c.set_defaults(fn=cmd_check)
     d = sub.add_parser("demo", help="the whole flow on the bundled fuser example")
-    d.add_argument("--config", help="design file (default: the bundled examples/fuser.toml)")
+    d.add_argument("--config", help="design file (default: the bundled examples/fuser_fit.toml, "
+                   "made by `pydesign fit` from the public training logs)")
     d.add_argument("--data", help="CSV log (default: the bundled examples/data/public_set3.csv)")
     d.add_argument("--out", default="build/demo", help="output folder (default build/demo)")
     d.add_argument("--steps", type=_int_in(0, 100_000_000), default=100_000,
