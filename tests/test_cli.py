@@ -12,6 +12,8 @@ ROOT = Path(__file__).resolve().parent.parent
 FUSER = (ROOT / "examples" / "fuser.toml").read_text()
 DATA = ROOT / "examples" / "data" / "public_set1.csv"
 
+# mode "broken": node b is invisible to the sensor and its pole (-0.01) lies outside the region
+# (Re s < -0.05), so the observer cannot be certified there (a stable pole inside is accepted)
 RAW_UNOBS = """
 Ts = 0.1
 [statespace]
@@ -25,7 +27,7 @@ A = [[-0.1, 0.0, 0.0], [0.0, -0.2, 0.0], [0.25, 0.05, -0.25]]
 B = [[0.01], [0.0], [0.0]]
 [[modes]]
 name = "broken"
-A = [[-0.1, 0.0, 0.0], [0.0, -0.2, 0.0], [0.25, 0.0, -0.25]]
+A = [[-0.1, 0.0, 0.0], [0.0, -0.01, 0.0], [0.25, 0.0, -0.25]]
 B = [[0.01], [0.0], [0.0]]
 [region]
 type = "halfplane"

@@ -98,7 +98,7 @@ def _log(path, n=3000, mode=None, u=None, t=None, y=None, head=HEAD):
     ("constant", "column 'u_w': heater lamp never changes"),
     ("mode", "column 'mode': mode 4 (off) never occurs"),
     ("nan", "non-finite value in line 12"),
-    ("time", "line 7: column 't_s': time does not increase"),
+    ("time", "time t_s must increase: 0.4 s at line 7"),
     ("column", "missing column 'theta_true_c'"),
 ])
 def test_bad_logs_exit_2(tmp_path, capsys, case, msg):

@@ -147,11 +147,7 @@ def load_training(paths: Sequence[str | Path], template) -> list:
         if lg.theta_true is None:
             raise DesignError(f"{p}: missing column 'theta_true_c' (the thermocouple the fit "
                               f"scores against)")
-        dt = np.diff(lg.t)
-        bad = np.flatnonzero(~(dt > 0))
-        if bad.size:
-            raise DesignError(f"{p}: line {int(bad[0]) + 3}: column 't_s': time does not increase "
-                              f"({lg.t[bad[0]]:g} -> {lg.t[bad[0] + 1]:g})")
+        dt = np.diff(lg.t)  # load_log has refused non-increasing time
         bad = np.flatnonzero(np.abs(dt - Ts) > 1e-3 * Ts + 1e-9)
         if bad.size:
             raise DesignError(f"{p}: line {int(bad[0]) + 3}: column 't_s': step {dt[bad[0]]:g} s is "
