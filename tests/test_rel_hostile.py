@@ -90,8 +90,8 @@ def hostile_cases() -> dict:
         "empty-modes": (sub(sub(T, '[[modes]]\nname = "on"\n', ""), "Ts = 0.02", "Ts = 0.02\nmodes = []"),
                         "modes: List should have at least 1 item"),
         "no-modes": (sub(T, '[[modes]]\nname = "on"\n', ""), "modes"),
-        "too-many-nodes": (sub(sub(T, 'nodes = ["body"]', "nodes = [" + ", ".join(f'"n{i}"' for i in range(17)) + "]"),
-                               "C = [2.5]", "C = [" + ", ".join(["2.5"] * 17) + "]"), "thermal.nodes"),
+        "too-many-nodes": (sub(sub(T, 'nodes = ["body"]', "nodes = [" + ", ".join(f'"n{i}"' for i in range(40)) + "]"),
+                               "C = [2.5]", "C = [" + ", ".join(["2.5"] * 40) + "]"), "thermal.nodes"),
         "dimension-mismatch": (sub(T, "C = [2.5]", "C = [2.5, 3.0]"), "C has 2 entries for 1 nodes"),
         "statespace-dims": (sub(RAW, "A = [[-0.1, 0.0], [0.25, -0.25]]", "A = [[-0.1, 0.0]]"), "A must be 2 x 2"),
         "thermal-and-statespace": (TOY + RAW.split("[[modes]]")[0].split("Ts = 0.1")[1].replace("[statespace]", "[statespace]"),
@@ -131,7 +131,8 @@ def hostile_cases() -> dict:
         "prefix-subdir": (sub(T, 'prefix = "toy_obs"', 'prefix = "test/x"'), "c.prefix"),
         "prefix-runtime-header": (sub(T, 'prefix = "toy_obs"', 'prefix = "pd_fixed"'), "pd_fixed"),
         # design-level refusals
-        "unobservable": (sub(RAW, "A = [[-0.1, 0.0], [0.25, -0.25]]", "A = [[-0.1, 0.0], [0.0, -0.25]]"),
+        # an unstable node the sensor cannot see (a stable one inside the region is accepted: detectable)
+        "unobservable": (sub(RAW, "A = [[-0.1, 0.0], [0.25, -0.25]]", "A = [[0.02, 0.0], [0.0, -0.25]]"),
                          "unobservable"),
         "infeasible-region": (sub(sub(T, "c = 3.0", "c = 3000.0"), "rb = 5.0", "rb = 0.5"), "infeasible"),
         "uncertified-coarse": (T + "\n[fixed_point]\ncoef_bits = 4\n", "certif"),
