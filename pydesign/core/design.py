@@ -441,6 +441,105 @@ def _run(cp, prob, solver: str, opts: dict):
     return status, wall, stime
 
 
+class _Conic:
+    """The design SDP in standard form, independent of the modelling layer:
+    ``minimise v[obj]`` (or 0) subject to LMIs ``sign (const + mat(coeffs @
+    v[idx])) >= 0`` and linear rows ``a' v <= b``. CLARABEL is called on its
+    own API (the LMIs go in as PSD-triangle cones built here with numpy: for
+    the 4-state fuser this replaces ~0.1 s of cvxpy canonicalization per
+    solve); any other solver goes through cvxpy (the same constraints)."""
+
+    def __init__(self, nv: int):
+        self.nv = nv
+        self.lmis = []          # (idx, coeffs (N*N, len(idx)), const (N, N), sign)
+        self._A = None
+
+    def lmi(self, idx, coeffs: np.ndarray, const: np.ndarray, sign: float):
+        self.lmis.append((np.asarray(idx, dtype=np.int64), np.asarray(coeffs, float),
+                          np.asarray(const, float), float(sign)))
+        self._A = None
+
+    def _psd_data(self):
+        """(A (rows, nv) csc, b, sizes) of the PSD cones: ``s = b - A v`` is
+        the upper triangle, column by column, off-diagonals times sqrt(2)
+        (CLARABEL's PSDTriangleCone)."""
+        import scipy.sparse as sp
+
+        if self._A is None:
+            rows, cols, vals, bs, sizes = [], [], [], [], []
+            r0 = 0
+            for idx, co, const, sign in self.lmis:
+                N = const.shape[0]
+                jj, ii = np.tril_indices(N)          # (j >= i): upper entry (i, j), by column
+                w = np.where(ii == jj, 1.0, np.sqrt(2.0))[:, None]
+                # symmetrised as cvxpy does it, (a sqrt2 + b sqrt2)/2: the same
+                # floating-point data, so the same solver path and digits
+                blk = (co[ii * N + jj] * w + co[jj * N + ii] * w) / 2.0 * (-sign)
+                nz = np.nonzero(blk)
+                rows.append(nz[0] + r0); cols.append(idx[nz[1]]); vals.append(blk[nz])
+                bs.append(sign * w[:, 0] * const[ii, jj])
+                sizes.append(N)
+                r0 += ii.size
+            self._A = sp.csc_matrix((np.concatenate(vals), (np.concatenate(rows),
+                                                            np.concatenate(cols))),
+                                    shape=(r0, self.nv))
+            self._b = np.concatenate(bs)
+            self._sizes = sizes
+        return self._A, self._b, self._sizes
+
+    def solve(self, obj, lin, solver: str, opts: dict):
+        """``obj``: index minimised or None; ``lin``: list of ``(a (nv,), b)``.
+        Returns ``(status, values (nv,) or None, wall [s], solver time [s])``
+        with cvxpy's status names."""
+        t0 = time.perf_counter()
+        if solver != "CLARABEL":
+            return self._solve_cvxpy(obj, lin, solver, opts, t0)
+        import clarabel
+        import scipy.sparse as sp
+
+        A, b, sizes = self._psd_data()
+        cones = []
+        if lin:
+            Al = sp.csc_matrix(np.array([a for a, _ in lin]))
+            A = sp.vstack([Al, A], format="csc")
+            b = np.concatenate([[bb for _, bb in lin], b])
+            cones.append(clarabel.NonnegativeConeT(len(lin)))
+        cones += [clarabel.PSDTriangleConeT(N) for N in sizes]
+        q = np.zeros(self.nv)
+        if obj is not None:
+            q[obj] = 1.0
+        st = clarabel.DefaultSettings()
+        st.verbose = False
+        for k, val in opts.items():
+            setattr(st, k, val)
+        try:
+            res = clarabel.DefaultSolver(sp.csc_matrix((self.nv, self.nv)), q, A, b, cones,
+                                         st).solve()
+        except (ValueError, ArithmeticError, RuntimeError) as e:
+            return f"solver_error: {type(e).__name__}", None, time.perf_counter() - t0, 0.0
+        status = {"Solved": "optimal", "AlmostSolved": "optimal_inaccurate"}.get(
+            str(res.status), str(res.status))
+        x = np.array(res.x, dtype=float) if status in ("optimal", "optimal_inaccurate") else None
+        return status, x, time.perf_counter() - t0, float(res.solve_time)
+
+    def _solve_cvxpy(self, obj, lin, solver, opts, t0):
+        import cvxpy as cp
+        import scipy.sparse as sp
+
+        v = cp.Variable(self.nv)
+        cons = []
+        for idx, co, const, sign in self.lmis:
+            N = const.shape[0]
+            e = cp.reshape(sp.csr_matrix(co) @ v[idx], (N, N), order="C") + const
+            cons.append(e >> 0 if sign > 0 else e << 0)
+        cons += [a @ v <= bb for a, bb in lin]
+        prob = cp.Problem(cp.Minimize(v[obj] if obj is not None else 0), cons)
+        status, wall, stime = _run(cp, prob, solver, opts)
+        x = None if v.value is None or status not in ("optimal", "optimal_inaccurate") \
+            else np.array(v.value)
+        return status, x, wall, stime
+
+
 def solve_region_lmi(drifts: np.ndarray, C: np.ndarray, region: Region, margin: float = 1e-6,
                      objective: str = "min_gain", solver: str = "CLARABEL",
                      solver_opts: dict | None = None, h2: dict | None = None) -> LmiSolution:
@@ -451,7 +550,8 @@ def solve_region_lmi(drifts: np.ndarray, C: np.ndarray, region: Region, margin: 
     drifts : (M, n, n), ``A_k`` [1/s] (continuous) or ``(Phi_k - I)/Ts``
         (delta plane).  C : (p, n).  region : Region in the matching plane
         ("s" or "w").  margin : LMI margin (``<= -margin I``, ``P >= I``).
-    objective : "min_gain", "feasibility" or "h2".  solver : cvxpy solver name.
+    objective : "min_gain", "feasibility" or "h2".  solver : "CLARABEL"
+        (called on its own API, ``_Conic``) or any cvxpy SDP solver name.
     h2 : for objective "h2" (delta-plane drifts only): dict with ``Ts`` [s],
         ``W`` (n, n) and ``V`` (float) noise covariances (any common scale:
         the argmin does not depend on it) and ``aggregate`` "sum" or "max".
@@ -470,8 +570,6 @@ def solve_region_lmi(drifts: np.ndarray, C: np.ndarray, region: Region, margin: 
     LmiSolution with ``L`` (M, n, p) in the drift's units (continuous gains,
     or delta-plane gains ``L_discrete / Ts``) and, for "h2", ``bound`` (M,)
     the per-mode H2 bounds in the units of ``W``. Unverified."""
-    import cvxpy as cp
-
     M, n, _ = drifts.shape
     p = C.shape[0]
     Pb = _sym_basis(n)
@@ -483,70 +581,63 @@ def solve_region_lmi(drifts: np.ndarray, C: np.ndarray, region: Region, margin: 
             raise DesignError("objective 'h2' needs noise levels and a single sensor")
         nv0 = nv
         nv = nv0 + M * q + M + 1
-    v = cp.Variable(nv)
+    prob = _Conic(nv)
     iP = np.arange(q)
     imu = nv - 1
-    cons = []
     # P >= I
-    cons.append(_lmi(cp, Pb.reshape(q, -1).T, v[iP], -np.eye(n)) >> 0)
+    prob.lmi(iP, Pb.reshape(q, -1).T, -np.eye(n), 1.0)
     for k in range(M):
         iY = np.arange(q + k * r, q + (k + 1) * r)
         idx = np.concatenate([iP, iY])
         for Lr, Mr in region.blocks():
             co = _region_coeffs(Lr, Mr, Pb, drifts[k], Yb, C)
             N = Lr.shape[0] * n
-            cons.append(_lmi(cp, co, v[idx], margin * np.eye(N)) << 0)
+            prob.lmi(idx, co, margin * np.eye(N), -1.0)
     if objective == "min_gain":
-        # [[mu I_p, Y'], [Y, P]] >= 0, linear in (P, Y_k, mu)
+        # [[mu I_p, Y'], [Y, P]] >= 0, linear in (P, Y_k, mu): the same
+        # coefficient columns for every mode
         Np = p + n
+        cols = []
+        for B in Pb:
+            G = np.zeros((Np, Np)); G[p:, p:] = B; cols.append(G.ravel())
+        for B in Yb:
+            G = np.zeros((Np, Np)); G[p:, :p] = B; G[:p, p:] = B.T; cols.append(G.ravel())
+        G = np.zeros((Np, Np)); G[:p, :p] = np.eye(p); cols.append(G.ravel())
+        cols = np.array(cols).T
         for k in range(M):
-            cols = []
-            for B in Pb:
-                G = np.zeros((Np, Np)); G[p:, p:] = B; cols.append(G.ravel())
-            for B in Yb:
-                G = np.zeros((Np, Np)); G[p:, :p] = B; G[:p, p:] = B.T; cols.append(G.ravel())
-            G = np.zeros((Np, Np)); G[:p, :p] = np.eye(p); cols.append(G.ravel())
             idx = np.concatenate([iP, np.arange(q + k * r, q + (k + 1) * r), [imu]])
-            cons.append(_lmi(cp, np.array(cols).T, v[idx], np.zeros((Np, Np))) >> 0)
+            prob.lmi(idx, cols, np.zeros((Np, Np)), 1.0)
     costs = None
     if objective == "h2":
-        costs, h2cons = _h2_constraints(cp, v, drifts, C, Pb, Yb, q, r, nv0, h2)
-        cons += h2cons
+        costs = _h2_constraints(prob, drifts, C, Pb, Yb, q, r, nv0, h2)
     opts = _solver_opts(solver, solver_opts)
     wall = stime = 0.0
     bound = None
-    if objective == "h2":
-        it = nv - 1
-        agg = h2.get("aggregate", "sum")
-        cons += [c <= v[it] for c in costs] if agg == "max" else [sum(costs) <= v[it]]
-        status, w, t = _run(cp, cp.Problem(cp.Minimize(v[it]), cons), solver, opts)
+
+    def e(i):
+        a = np.zeros(nv); a[i] = 1.0
+        return a
+
+    if objective in ("h2", "min_gain"):
+        if objective == "h2":
+            it, back = nv - 1, BACKOFF_H2
+            agg = h2.get("aggregate", "sum")
+            lin = [(c - e(it), 0.0) for c in costs] if agg == "max" else \
+                [(sum(costs) - e(it), 0.0)]
+        else:
+            it, back, lin = imu, BACKOFF, []
+        status, vals, w, t = prob.solve(it, lin, solver, opts)
         wall, stime = wall + w, stime + t
-        vals = None if v.value is None or status not in ("optimal", "optimal_inaccurate") \
-            else np.array(v.value)
         if vals is not None and np.isfinite(vals[it]):
-            cap = float(vals[it]) * (1.0 + BACKOFF_H2) + 1e-12
-            st2, w, t = _run(cp, cp.Problem(cp.Minimize(0), cons + [v[it] <= cap]), solver, opts)
+            cap = float(vals[it]) * (1.0 + back) + 1e-12
+            st2, v2, w, t = prob.solve(None, lin + [(e(it), cap)], solver, opts)
             wall, stime = wall + w, stime + t
-            if v.value is not None and st2 in ("optimal", "optimal_inaccurate"):
-                status, vals = st2, np.array(v.value)
-        if vals is not None:
-            bound = np.array([float(c.value) for c in costs]) if all(
-                c.value is not None for c in costs) else None
-    elif objective == "min_gain":
-        status, w, t = _run(cp, cp.Problem(cp.Minimize(v[imu]), cons), solver, opts)
-        wall, stime = wall + w, stime + t
-        vals = None if v.value is None or status not in ("optimal", "optimal_inaccurate") \
-            else np.array(v.value)
-        if vals is not None and np.isfinite(vals[imu]):
-            cap = float(vals[imu]) * (1.0 + BACKOFF) + 1e-12
-            st2, w, t = _run(cp, cp.Problem(cp.Minimize(0), cons + [v[imu] <= cap]), solver, opts)
-            wall, stime = wall + w, stime + t
-            if v.value is not None and st2 in ("optimal", "optimal_inaccurate"):
-                status, vals = st2, np.array(v.value)
+            if v2 is not None:
+                status, vals = st2, v2
+        if objective == "h2" and vals is not None:
+            bound = np.array([float(c @ vals) for c in costs])
     else:
-        status, wall, stime = _run(cp, cp.Problem(cp.Minimize(0), cons), solver, opts)
-        vals = None if v.value is None or status not in ("optimal", "optimal_inaccurate") \
-            else np.array(v.value)
+        status, vals, wall, stime = prob.solve(None, [], solver, opts)
     if vals is None or not np.all(np.isfinite(vals)):
         return LmiSolution(None, None, status, wall, stime, solver)
     Pv = np.tensordot(vals[:q], Pb, axes=1)
@@ -561,11 +652,12 @@ def solve_region_lmi(drifts: np.ndarray, C: np.ndarray, region: Region, margin: 
     return LmiSolution(Pn, L, status, wall, stime, solver, bound)
 
 
-def _h2_constraints(cp, v, drifts, C, Pb, Yb, q, r, off, h2):
+def _h2_constraints(prob, drifts, C, Pb, Yb, q, r, off, h2):
     """The H2 LMIs of objective "h2" (module docstring) in delta-plane
     variables. ``v[off + k q : off + (k+1) q]`` is ``svec(R_k)``,
-    ``v[off + M q + k]`` is ``z_k``. Returns ``(costs, constraints)`` with
-    ``costs[k]`` the cvxpy expression of the H2 bound of mode ``k``,
+    ``v[off + M q + k]`` is ``z_k``. Adds the LMIs to ``prob`` (_Conic) and
+    returns ``costs``: ``costs[k]`` (nv,) the linear form of the H2 bound of
+    mode ``k``,
     ``trace(W P)/Ts + trace(W R_k) + z_k`` (units of ``W``)."""
     M, n, _ = drifts.shape
     Ts, W, V = float(h2["Ts"]), np.asarray(h2["W"], float), float(h2["V"])
@@ -582,7 +674,7 @@ def _h2_constraints(cp, v, drifts, C, Pb, Yb, q, r, off, h2):
     Nz = np.zeros((n + 1, n + 1)); Nz[0, 0] = 1.0
     Hconst = np.block([[-np.eye(n), Z], [Z, Z]])
     wP = np.array([np.trace(W @ B) for B in Pb])
-    cons, costs = [], []
+    costs = []
     for k in range(M):
         D = drifts[k]
         HP = []
@@ -597,12 +689,15 @@ def _h2_constraints(cp, v, drifts, C, Pb, Yb, q, r, off, h2):
         iR = np.arange(off + k * q, off + (k + 1) * q)
         iz = off + M * q + k
         co = np.array(HP + HY + HR).T
-        cons.append(_lmi(cp, co, v[np.concatenate([iP, iY, iR])], Hconst) >> 0)
+        prob.lmi(np.concatenate([iP, iY, iR]), co, Hconst, 1.0)
         co = np.array(NP + NY + NR + [Nz.ravel()]).T
-        cons.append(_lmi(cp, co, v[np.concatenate([iP, iY, iR, [iz]])],
-                         np.zeros((n + 1, n + 1))) >> 0)
-        costs.append(wP @ v[iP] / Ts + wP @ v[iR] + v[iz])
-    return costs, cons
+        prob.lmi(np.concatenate([iP, iY, iR, [iz]]), co, np.zeros((n + 1, n + 1)), 1.0)
+        a = np.zeros(prob.nv)
+        a[iP] = wP / Ts
+        a[iR] = wP
+        a[iz] = 1.0
+        costs.append(a)
+    return costs
 
 
 def _solve_lyapunov_bisect(sampled: SampledModel, L: np.ndarray, margin: float, solver: str,
@@ -987,11 +1082,12 @@ def design(sampled: SampledModel, region: Region, method: str = "discrete",
     noise = None
     if objective == "h2" or (process_noise is not None and sensor_noise is not None):
         noise = noise_covariances(sampled.model.n_states, process_noise, sensor_noise)
-    import cvxpy as cp
+    if solver != "CLARABEL":    # CLARABEL is a dependency, called on its own API
+        import cvxpy as cp
 
-    if solver not in cp.installed_solvers():
-        raise DesignError(f"design.solver {solver!r} is not installed; have "
-                          f"{sorted(cp.installed_solvers())}")
+        if solver not in cp.installed_solvers():
+            raise DesignError(f"design.solver {solver!r} is not installed; have "
+                              f"{sorted(cp.installed_solvers())}")
     mdl = sampled.model
     Ts, C, M = mdl.Ts, mdl.C, mdl.n_modes
     names = list(mdl.mode_names)

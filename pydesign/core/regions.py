@@ -104,8 +104,15 @@ class Region:
             if d == 1:
                 v = p.L[0, 0] + 2.0 * p.M[0, 0] * z.real
             elif d == 2:
-                F = p.f(z)
-                a, dd, b = F[..., 0, 0].real, F[..., 1, 1].real, F[..., 0, 1]
+                # the entries of f(z) in real arithmetic, in the order numpy's
+                # complex L + M z + M' conj(z) rounds them (same bits, ~3x
+                # faster for z_image's boundary sampling)
+                x, y = z.real, z.imag
+                Lp, Mp = p.L, p.M
+                a = (Lp[0, 0] + Mp[0, 0] * x) + Mp[0, 0] * x
+                dd = (Lp[1, 1] + Mp[1, 1] * x) + Mp[1, 1] * x
+                b = ((Lp[0, 1] + Mp[0, 1] * x) + Mp[1, 0] * x) \
+                    + 1j * ((0.0 + Mp[0, 1] * y) + (-(Mp[1, 0] * y)))
                 v = 0.5 * (a + dd) + np.sqrt(0.25 * (a - dd) ** 2 + np.abs(b) ** 2)
             else:
                 v = np.linalg.eigvalsh(p.f(z))[..., -1]
@@ -460,28 +467,28 @@ def z_image(region_s: Region, Ts: float, n_boundary: int = 256) -> Region:
     cth, sth = np.cos(th), np.sin(th)
     tol = 1e-9
 
-    def fits(q: float, a: float, b: float) -> bool:
-        if q - a <= 0:
-            return False
-        z = q + a * cth + 1j * b * sth
-        return bool(np.all(reg.value(np.log(z) / Ts) < -tol))
+    def fits(q, a, b) -> np.ndarray:
+        """(K,) bool: ellipses ``(q_i, a_i, b_i)`` whose samples map inside
+        (one vectorised evaluation for all K; elementwise the same numbers
+        as one at a time)."""
+        z = q[:, None] + a[:, None] * cth + 1j * b[:, None] * sth
+        with np.errstate(all="ignore"):
+            ok = np.all(reg.value(np.log(z) / Ts) < -tol, axis=1)
+        return ok & (q - a > 0)
 
-    def widest(zR: float, zL: float) -> float:
+    def widest(zR: np.ndarray, zL: np.ndarray) -> np.ndarray:
         """Largest imaginary radius b (bisection; feasibility is monotone in b
-        for a fixed real extent) of the ellipse spanning [zL, zR]; 0 if none."""
+        for a fixed real extent) of each ellipse spanning [zL_i, zR_i]; 0 if
+        none. All candidates bisect side by side."""
         q, a = 0.5 * (zR + zL), 0.5 * (zR - zL)
-        if a <= 0 or not fits(q, a, 1e-6 * bmax):
-            return 0.0
-        if fits(q, a, bmax):
-            return bmax
-        blo, bhi = 1e-6, 1.0
+        ok = (a > 0) & fits(q, a, np.full(q.shape, 1e-6 * bmax))
+        full = ok & fits(q, a, np.full(q.shape, bmax))
+        blo, bhi = np.full(q.shape, 1e-6), np.ones(q.shape)
         for _ in range(16):
             mid = 0.5 * (blo + bhi)
-            if fits(q, a, mid * bmax):
-                blo = mid
-            else:
-                bhi = mid
-        return blo * bmax
+            f = fits(q, a, mid * bmax)
+            blo, bhi = np.where(f, mid, blo), np.where(f, bhi, mid)
+        return np.where(full, bmax, np.where(ok, blo * bmax, 0.0))
 
     # The right (slow) end matters most: it is the guaranteed decay, and a
     # slow plant pole has to be moved past it. So the fit keeps the right end
@@ -491,6 +498,13 @@ def z_image(region_s: Region, Ts: float, n_boundary: int = 256) -> Region:
     a_ref = -hi if -hi > 0 else width
     deltas = [f * min(a_ref, width) for f in (1e-3, 1e-2, 3e-2, 0.1, 0.3)]
     epss = [f * width for f in (1e-3, 1e-2, 3e-2, 0.1, 0.2, 0.3)]
+    pairs = []
+    for dl in deltas:
+        zR = float(np.exp((hi - dl) * Ts))
+        pairs += [(zR, zL) for zL in (float(np.exp((lo + ep) * Ts)) for ep in epss) if zL < zR]
+    bs = widest(np.array([p[0] for p in pairs]), np.array([p[1] for p in pairs])) \
+        if pairs else np.zeros(0)
+    bfor = dict(zip(pairs, bs.tolist()))
     per_delta = []
     for dl in deltas:
         zR = float(np.exp((hi - dl) * Ts))
@@ -499,7 +513,7 @@ def z_image(region_s: Region, Ts: float, n_boundary: int = 256) -> Region:
             zL = float(np.exp((lo + ep) * Ts))
             if zL >= zR:
                 continue
-            b = widest(zR, zL)
+            b = bfor[(zR, zL)]
             area = 0.5 * (zR - zL) * b
             if b > 0 and (cand is None or area > cand[0]):
                 cand = (area, 0.5 * (zR + zL), 0.5 * (zR - zL), b)
