@@ -260,30 +260,76 @@ def _max_eig(S: np.ndarray) -> float:
 
 
 def _p_check(P: np.ndarray) -> LmiCheck:
-    me = _max_eig(np.eye(P.shape[0]) - P)
+    if _balanced(P):    # S (I - P) S, exact congruence
+        sc = _pow2_scale(P)
+        me = _max_eig(np.diag(sc ** 2) - P * sc[:, None] * sc[None, :])
+    else:
+        me = _max_eig(np.eye(P.shape[0]) - P)
     return LmiCheck("P>=I", me, 0.0, bool(np.isfinite(me) and me <= 0.0))
+
+
+def _pow2_scale(P: np.ndarray) -> np.ndarray:
+    """(n,) powers of two ``s_i ~ 1/sqrt(P_ii)``: the congruence ``S P S``
+    is exact in floating point and balances a graded ``P`` (condition number
+    1e12 and more for a 40-state chain sensed at one end), so that the
+    eigenvalue checks of the large-model path are not swamped by the
+    rounding ``eps |P|`` of the large entries."""
+    d = np.sqrt(np.clip(np.diag(P), np.finfo(float).tiny, None))
+    return np.exp2(-np.round(np.log2(d)))
+
+
+def _balanced(P: np.ndarray) -> bool:
+    """Large models are checked in power-of-two balanced coordinates; the
+    small (shipped) ones exactly as before."""
+    return P.shape[0] >= STRUCTURED_MIN_STATES
 
 
 def _normalize_P(P: np.ndarray) -> np.ndarray | None:
     """Symmetrise and scale ``P`` (the LMIs are homogeneous in (P, Y), the
     gains ``P^-1 Y`` are not affected) so that ``lambda_min(P) >= 1 + P_EPS``;
-    scaling up only makes the region LMIs more negative."""
+    scaling up only makes the region LMIs more negative. Large models: the
+    smallest eigenvalue from the balanced inverse and the scale raised until
+    ``S^2 - S P S`` (the P >= I check) is negative definite."""
     P = _sym(np.asarray(P, dtype=float))
     if not np.all(np.isfinite(P)):
         return None
-    lmin = float(np.linalg.eigvalsh(P)[0])
-    if lmin <= 0:
+    if not _balanced(P):
+        lmin = float(np.linalg.eigvalsh(P)[0])
+        if lmin <= 0:
+            return None
+        return P * max(1.0, (1.0 + P_EPS) / lmin)
+    s2 = _pow2_scale(P)
+    Pb = P * s2[:, None] * s2[None, :]
+    try:
+        Pbi = np.linalg.inv(np.linalg.cholesky(Pb))
+    except np.linalg.LinAlgError:
         return None
-    return P * max(1.0, (1.0 + P_EPS) / lmin)
+    Xi = (Pbi.T @ Pbi) * s2[:, None] * s2[None, :]        # P^-1, accurate entrywise
+    lmin = 1.0 / float(np.linalg.eigvalsh(_sym(Xi))[-1])
+    sc = max(1.0, (1.0 + P_EPS) / lmin)
+    for i in range(40):
+        if _max_eig(np.diag(s2 ** 2) - sc * Pb) <= 0:
+            return P * sc
+        sc *= 1.0 + 1e-9 * 2.0 ** i
+    return None
 
 
 def _region_checks(region: Region, P: np.ndarray, drift: np.ndarray, name: str,
-                   margin: float) -> list:
+                   margin: float, sc: np.ndarray | None = None) -> list:
+    """Region LMI checks ``R <= -margin/2 I``. With ``sc`` (balanced
+    coordinates: ``P``, ``drift`` already congruent by ``S = diag(sc)``) the
+    test is ``S (R + margin/2 I) S <= 0``, the same condition; the reported
+    max eig is then that of the balanced matrix minus ``margin/2``."""
     X = P @ drift
     out = []
     many = len(region.primitives()) > 1
     for prim in region.primitives():
-        me = _max_eig(_region_matrix(prim.L, prim.M, P, X))
+        R = _region_matrix(prim.L, prim.M, P, X)
+        if sc is None:
+            me = _max_eig(R)
+        else:
+            d = prim.L.shape[0]
+            me = _max_eig(R + (margin / 2) * np.diag(np.tile(sc ** 2, d))) - margin / 2
         tag = f"region[{prim.name}, mode={name}]" if many else f"region[mode={name}]"
         out.append(LmiCheck(tag, me, margin / 2, bool(np.isfinite(me) and me <= -margin / 2)))
     return out
@@ -351,22 +397,27 @@ def verify_discrete(sampled: SampledModel, z_region: Region, P: np.ndarray, L: n
     idx = list(range(mdl.n_modes)) if modes is None else list(modes)
     checks = [_p_check(P)]
     wreg = z_region.delta(Ts) if region_lmi else None
+    # large models: every matrix check after the exact power-of-two
+    # congruence S (.) S (P -> S P S, D -> S^-1 D S); the same definiteness
+    sc = _pow2_scale(P) if _balanced(P) else None
+    Pc = P if sc is None else P * sc[:, None] * sc[None, :]
     eigs, rhos = [], []
     for j, k in enumerate(idx):
         name = mdl.mode_names[k]
         D = mdl.A[k] @ sampled.Psi[k] - L[j] @ C          # F - I, exact form
-        G = D / Ts
+        Dc = D if sc is None else D * (1.0 / sc)[:, None] * sc[None, :]
+        G = Dc / Ts
         if region_lmi:
-            checks += _region_checks(wreg, P, G, name, margin)
+            checks += _region_checks(wreg, Pc, G, name, margin, sc)
         e = 1.0 + np.linalg.eigvals(D)
         eigs.append(e)
         if region_lmi:
             checks.append(_eig_check(z_region, e, name))
-        Q = _sym(D.T @ P + P @ D + D.T @ P @ D)          # F'PF - P
+        Q = _sym(Dc.T @ Pc + Pc @ Dc + Dc.T @ Pc @ Dc)    # F'PF - P
         me = _max_eig(Q / Ts)
         checks.append(LmiCheck(f"lyapunov[mode={name}]", me, 0.0, bool(np.isfinite(me) and me < 0)))
         try:
-            lmax = float(sla.eigh(Q, P, eigvals_only=True)[-1])
+            lmax = float(sla.eigh(Q, Pc, eigvals_only=True)[-1])
             rhos.append(float(np.sqrt(max(0.0, 1.0 + lmax))))
         except (np.linalg.LinAlgError, ValueError):
             rhos.append(np.inf)
@@ -1178,6 +1229,8 @@ class _Skip(Exception):
 
 #: scale the state coordinates before the structured solve
 SCALE_STATES = True
+#: smallest state scale (relative to the largest)
+SCALE_CLIP = 1e-7
 
 
 def _obs_scaling(drifts: np.ndarray, C: np.ndarray) -> np.ndarray:
@@ -1195,7 +1248,7 @@ def _obs_scaling(drifts: np.ndarray, C: np.ndarray) -> np.ndarray:
     d = np.sqrt(np.clip(np.diag(W), 0.0, None))
     if not np.all(np.isfinite(d)) or d.max() <= 0:
         return np.ones(n)
-    return np.clip(d / d.max(), 1e-4, 1.0)
+    return np.clip(d / d.max(), SCALE_CLIP, 1.0)
 
 
 #: from this many states on, feasibility / min_gain use the structured solver
@@ -1219,6 +1272,9 @@ DEEP_REL = 1e-8
 #: strictly feasible, so a capped run still gives a verified (if not the
 #: smallest) gain; the status names the gap bound reached
 MAX_NEWTON_II = 300
+#: min_gain: exact line search along the ray through the origin after each
+#: Newton step (the homogeneous valley of the barrier)
+RAY_SCALE_II = False
 
 
 def _region_terms(Lr: np.ndarray, Mr: np.ndarray, D: np.ndarray, C: np.ndarray, sign: float):
@@ -1348,6 +1404,7 @@ def solve_region_structured(drifts: np.ndarray, C: np.ndarray, region: Region,
                                    margin / (margin - float(x[it_]))))
         kap2 = KAPPA2 * alpha * float(np.linalg.eigvalsh(Pm)[-1])
         pr2 = build(False, True, kap2)
+        pr2.scale_steps = bool(RAY_SCALE_II)
         x2 = np.zeros(pr2.nx)
         x2[:-1] = alpha * x[:-1]
         Pm = pr.smat("P", x2)
