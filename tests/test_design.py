@@ -618,3 +618,70 @@ def test_spec_size_limits():
         _spec.parse(text(40, 2))
     with pytest.raises(DesignError, match="modes"):
         _spec.parse(text(3, 17))
+
+
+def test_direct_clarabel_data_equals_cvxpy_canonicalization(rc):
+    """The design SDP handed to CLARABEL on its own API is the very data
+    cvxpy's canonicalization produces (same floats): same solver path and
+    digits, so the shipped gains did not change with the faster path."""
+    import cvxpy as cp
+    import scipy.sparse as sps
+
+    from pydesign.core import design as dm
+
+    captured = {}
+    orig = dm._Conic.solve
+
+    def spy(self, obj, lin, solver, opts):
+        captured.setdefault("p", (self, obj, lin))
+        return orig(self, obj, lin, solver, opts)
+
+    dm._Conic.solve = spy
+    try:
+        drifts = np.array([rc.model.A[k] @ rc.Psi[k] / rc.model.Ts
+                           for k in range(rc.model.n_modes)])
+        wreg = z_image(RC_REGION, rc.model.Ts).delta(rc.model.Ts)
+        sol = dm.solve_region_lmi(drifts, rc.model.C, wreg, MARGIN, "min_gain")
+    finally:
+        dm._Conic.solve = orig
+    assert sol.ok
+    prob, obj, lin = captured["p"]
+    A, b, sizes = prob._psd_data()
+    v = cp.Variable(prob.nv)
+    cons = []
+    for idx, co, const, sign in prob.lmis:
+        N = const.shape[0]
+        e = cp.reshape(sps.csr_matrix(co) @ v[idx], (N, N), order="C") + const
+        cons.append(e >> 0 if sign > 0 else e << 0)
+    data, _, _ = cp.Problem(cp.Minimize(v[obj]), cons).get_problem_data("CLARABEL")
+    assert list(data["dims"].psd) == sizes
+    assert abs(data["A"] - A).max() == 0.0
+    assert np.array_equal(data["b"], b)
+
+
+def test_balanced_verification_is_an_exact_congruence():
+    """Large models are checked after S (.) S with S powers of two: exact in
+    floating point, and the P >= I / region checks keep their meaning (a P
+    scaled just below the threshold fails, the design passes)."""
+    from pydesign.core import design as dm
+
+    rng = np.random.default_rng(0)
+    n = 12
+    Q = rng.normal(size=(n, n))
+    P = 1e-3 * (Q @ Q.T * np.logspace(0, 8, n)[:, None] * np.logspace(0, 8, n)[None, :]
+                + np.eye(n))
+    sc = dm._pow2_scale(P)
+    assert np.all(np.log2(sc) == np.round(np.log2(sc)))
+    Pb = P * sc[:, None] * sc[None, :]
+    assert np.array_equal(Pb / sc[:, None] / sc[None, :], P)
+    Pn = dm._normalize_P(P)
+    assert dm._p_check(Pn).passed
+    assert not dm._p_check(Pn * 0.999).passed
+    sd = discretize(rc_chain(seed=3, N=n - 1, M=2))
+    ev = np.concatenate([np.linalg.eigvals(a) for a in sd.model.A])
+    lo, hi = 1.2 * np.max(-ev.real), 1.3 * np.min(-ev.real)
+    reg = ellipse(0.5 * (lo + hi), 0.5 * (lo - hi), 0.5 * (lo - hi))
+    d = design(sd, reg, objective="feasibility")
+    assert d.passed
+    ver = verify_discrete(sd, d.z_region, d.P * 1e-3, d.L, MARGIN)   # P >= I violated
+    assert not ver.passed and any(c.name == "P>=I" and not c.passed for c in ver.checks)
