@@ -1272,9 +1272,6 @@ DEEP_REL = 1e-8
 #: strictly feasible, so a capped run still gives a verified (if not the
 #: smallest) gain; the status names the gap bound reached
 MAX_NEWTON_II = 300
-#: min_gain: exact line search along the ray through the origin after each
-#: Newton step (the homogeneous valley of the barrier)
-RAY_SCALE_II = False
 
 
 def _region_terms(Lr: np.ndarray, Mr: np.ndarray, D: np.ndarray, C: np.ndarray, sign: float):
@@ -1404,7 +1401,6 @@ def solve_region_structured(drifts: np.ndarray, C: np.ndarray, region: Region,
                                    margin / (margin - float(x[it_]))))
         kap2 = KAPPA2 * alpha * float(np.linalg.eigvalsh(Pm)[-1])
         pr2 = build(False, True, kap2)
-        pr2.scale_steps = bool(RAY_SCALE_II)
         x2 = np.zeros(pr2.nx)
         x2[:-1] = alpha * x[:-1]
         Pm = pr.smat("P", x2)

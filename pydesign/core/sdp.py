@@ -81,7 +81,6 @@ class Problem:
         self.groups = {}       # name -> (kind, size n or nc, offset, count)
         self.nx = 0
         self.lmis: list[Lmi] = []
-        self.scale_steps = False
 
     def sym_group(self, name: str, n: int):
         q = n * (n + 1) // 2
@@ -228,54 +227,6 @@ class Problem:
             val -= 2.0 * float(np.sum(np.log(np.diag(Lc))))
         return val
 
-    def _ray_scale(self, x, c, tau):
-        """``argmin_alpha f(alpha x)`` along the ray through the origin (exact,
-        from one eigvalsh per LMI, when every ``C0`` is a multiple of I).
-
-        The design LMIs are homogeneous in their variables but for the
-        ``margin I`` and ``I`` terms, so the barrier has a long, shallow valley
-        along the scale of ``(P, Y, ...)`` where damped Newton creeps (about
-        ``1/nu`` of a decade per step); this step walks it at once."""
-        lams, cs = [], []
-        for lmi in self.lmis:
-            c0 = float(lmi.C0[0, 0])
-            if not np.allclose(lmi.C0, c0 * np.eye(lmi.N), rtol=0, atol=0):
-                return 1.0
-            lam = np.linalg.eigvalsh(self.evaluate(lmi, x) - lmi.C0)
-            lams.append(lam)
-            cs.append(np.full(lam.shape, c0))
-        lam, c0 = np.concatenate(lams), np.concatenate(cs)
-        cx = tau * float(c @ x)
-        # domain: c0 + alpha lam > 0
-        lo, hi = 0.0, np.inf
-        pos, neg = lam > 0, lam < 0
-        if np.any(pos):
-            lo = max(lo, float(np.max(-c0[pos] / lam[pos])))
-        if np.any(neg):
-            hi = min(hi, float(np.min(-c0[neg] / lam[neg])))
-        if np.any((lam == 0) & (c0 <= 0)) or not lo < 1.0 < hi:
-            return 1.0
-
-        def dphi(a):
-            return cx - float(np.sum(lam / (c0 + a * lam)))
-
-        a, b = 1.0, 1.0
-        if dphi(1.0) > 0:       # minimum below 1
-            a = lo + 0.5 * (1.0 - lo)
-            while dphi(a) > 0 and a - lo > 1e-15 * max(1.0, lo):
-                a = lo + 0.5 * (a - lo)
-        else:
-            b = 2.0 if not np.isfinite(hi) else 1.0 + 0.5 * (hi - 1.0)
-            while dphi(b) < 0 and (not np.isfinite(hi) or hi - b > 1e-15 * hi) and b < 1e30:
-                b = 2.0 * b if not np.isfinite(hi) else b + 0.5 * (hi - b)
-        for _ in range(80):
-            m = 0.5 * (a + b)
-            if dphi(m) > 0:
-                b = m
-            else:
-                a = m
-        return 0.5 * (a + b)
-
     def nu(self) -> int:
         return sum(l.N for l in self.lmis)
 
@@ -331,10 +282,6 @@ class Problem:
                 xn = x
             moved = xn is not x
             x = xn
-            if self.scale_steps:
-                al = self._ray_scale(x, c, tau)
-                if al != 1.0 and self._value(al * x, c, tau) < self._value(x, c, tau):
-                    x = al * x
             if stop is not None and stop(x):
                 return Result(x, "stopped", it, time.perf_counter() - t0, float(c @ x), nu / tau)
             if time.process_time() - c0 > time_limit:
