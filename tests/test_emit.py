@@ -300,7 +300,7 @@ def test_render_is_deterministic_across_processes(tmp_path):
     assert a == b
     digest = hashlib.sha256(json.dumps(a, sort_keys=True).encode()).hexdigest()
     code = ("import sys, json, hashlib; sys.path.insert(0, %r)\n"
-            "from test_emit import synthetic_result\nfrom pydesign import emit\n"
+            "from test_emit import synthetic_result\nfrom pydesign.codegen import emit\n"
             "a = emit.render(synthetic_result(coef_width=16, kind='random'))\n"
             "print(hashlib.sha256(json.dumps(a, sort_keys=True).encode()).hexdigest())") % str(REPO / "tests")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
@@ -328,6 +328,28 @@ def test_header_documents_formats_modes_certificate(emitted):
     assert "(-2147483647 - 1)" in (emitted("rand32") / "fuser.c").read_text()
     assert "(-32767 - 1)" in (emitted("rand16") / "fuser.c").read_text()
     assert "#define FUSER_AMBIENT_CONST ((int32_t)1507328)" in (emitted("phys16") / "fuser.h").read_text()
+
+
+def test_header_design_facts_compile_and_match(emitted, tmp_path):
+    """Sampling period, realization, hash and certified bounds are macros
+    with the values of design.json (issue 12, item 4), usable from C."""
+    out = emitted("phys32")
+    doc = json.loads((out / "design.json").read_text())
+    prog = tmp_path / "facts.c"
+    prog.write_text('#include <stdio.h>\n#include <string.h>\n#include "fuser.h"\nint main(void)\n{\n'
+                    '    printf("%lu %d %s %lu %ld %ld\\n", (unsigned long)FUSER_TS_US, FUSER_REALIZATION_DELTA,'
+                    ' FUSER_SPEC_HASH, (unsigned long)FUSER_SPEC_HASH32, (long)FUSER_X0_BOUND_Q,'
+                    ' (long)FUSER_EST_ERROR_BOUND_Q);\n    return 0;\n}\n')
+    exe = compile_c([prog], tmp_path / "facts", [out], STRICT_FLAGS, link=True)
+    ts, delta, h, h32, x0, eq = subprocess.run([str(exe)], capture_output=True, text=True,
+                                                check=True).stdout.split()
+    assert int(ts) == round(doc["Ts"] * 1e6)
+    assert int(delta) == (doc["quantized"]["realization"] == "delta")
+    assert h == doc["spec_hash"] and int(h32) == int(doc["spec_hash"][:8], 16)
+    f0, b0 = doc["states"][0]["frac_bits"], doc["quantized"]["state_bound"][0]
+    assert int(x0) * 2.0 ** -f0 >= b0 > (int(x0) - 1) * 2.0 ** -f0          # rounded up, in Q(f_x[0])
+    e = doc["certificate"]["estimate_error_bound"]
+    assert int(eq) * 2.0 ** -16 >= e > (int(eq) - 1) * 2.0 ** -16
 
 
 def test_c_int_literals():

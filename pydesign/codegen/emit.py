@@ -301,7 +301,10 @@ def design_doc(result, files: dict) -> dict:
                         "rho2_exact": cert.rho2_exact, "P_hat": cert.P_hat,
                         "error_bound": cert.error_bound,
                         "estimate_error_bound": cert.estimate_error_bound,
-                        "fits_format": bool(cert.fits_format), "reasons": list(cert.reasons)},
+                        "fits_format": bool(cert.fits_format), "reasons": list(cert.reasons),
+                        "estimate_error_method": cert.estimate_error_method,
+                        "mode_error": list(cert.mode_error),
+                        "adversarial_error": cert.adversarial_error},
     }
     return _plain(doc)
 
@@ -445,6 +448,7 @@ def canonicalize(result) -> dict:
     tr = run_fixed(q, y0, vm, vu, vy)
     last_valid = [int(k) for k in vm if 0 <= k < M]
     return {
+        "facts": header_facts(result),
         "generator": GENERATOR, "prefix": p, "P": P, "files": files,
         "spec_name": comment_text(result.spec_name, 60), "spec_hash": comment_text(result.spec_hash, 64),
         "certified": bool(cert.certified), "rho_hat": _g(cert.rho_hat), "rho": _g(result.design.rho),
@@ -489,6 +493,34 @@ def canonicalize(result) -> dict:
                  "sat": c_uint32(min(tr.sat_count, 0xFFFFFFFF)),
                  "mode": str(last_valid[-1] if last_valid else 0)},
         "_doc": design_doc(result, files),
+    }
+
+
+def header_facts(result) -> dict:
+    """Numbers the header states as macros (computed here, laid out by the
+    template): the sampling period in microseconds, the realization, the
+    spec hash (its first 32 bits as an integer too) and the certified
+    bounds -- per state ``|x_j|`` in the state's own format Q(f_x[j])
+    (rounded up; fits int32 by construction) and the fixed-vs-float
+    estimate bound in Q(f_T) (rounded up), both also in degC."""
+    q, cert, mdl = result.quantized, result.certificate, result.model
+    ts_us = Fraction(mdl.Ts).limit_denominator(10 ** 9) * 10 ** 6
+    h = result.spec_hash if re.fullmatch(r"[0-9a-fA-F]{8,64}", result.spec_hash or "") else "0" * 8
+    lsb = [Fraction(1, 1 << int(f)) if f >= 0 else Fraction(1 << -int(f)) for f in q.f_x]
+    xq = [min(INT32_MAX, math.ceil(Fraction(float(b)) / l)) for b, l in zip(q.state_bound, lsb)]
+    e = cert.estimate_error_bound
+    eq = c_int(min(INT32_MAX, math.ceil(Fraction(float(e)) * (1 << int(q.f_T))))) if math.isfinite(e) else None
+    adv = cert.adversarial_error
+    return {
+        "ts_us": str(round(ts_us)), "ts_exact": ts_us.denominator == 1, "ts_s": repr(float(mdl.Ts)),
+        "realization": q.realization, "delta": int(q.realization == "delta"),
+        "hash": h.lower(), "hash32": f"0x{h[:8].upper()}u",
+        "state_bounds": [{"index": j, "q": c_int(xq[j]), "f": int(q.f_x[j]), "degc": repr(float(q.state_bound[j]))}
+                         for j in range(q.n_states)],
+        "est_bound_q": eq, "est_bound_degc": repr(float(e)) if math.isfinite(e) else None,
+        "est_bound_method": cert.estimate_error_method,
+        "mode_error": ", ".join(_g(x) for x in cert.mode_error) or "-",
+        "adversarial": _g(adv) if math.isfinite(adv) else "not run",
     }
 
 

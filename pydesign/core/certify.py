@@ -57,6 +57,16 @@ class Certificate:
     fits_format : bool, ``state_bound + error_bound`` fits every state
         format, so no state can saturate for in-range inputs.
     reasons : tuple of str, why the certificate failed (empty if certified).
+    mode_error : (M,) float [degC], per mode the exact worst case of
+        ``|estimate_fixed - estimate_float|`` when that mode is held
+        (``errbound.mode_l1``; inf when not computed).
+    estimate_error_method : str, which bound gave ``estimate_error_bound``:
+        "l1" (one mode, exact), "ellipsoid" (error-system invariant
+        ellipsoid, any switching) or "pnorm" (the common-P formula).
+    adversarial_error : float [degC], the largest
+        ``|estimate_fixed - estimate_float|`` an adversarial search reached
+        through the bit-exact integer model (a lower bound on the true
+        worst case; nan when not run).
     """
 
     certified: bool
@@ -68,6 +78,9 @@ class Certificate:
     estimate_error_bound: float
     fits_format: bool
     reasons: tuple = ()
+    mode_error: tuple = ()
+    estimate_error_method: str = "pnorm"
+    adversarial_error: float = float("nan")
 
 
 def dyadic(A: np.ndarray, bits: int = 48) -> list[list[Fraction]]:
@@ -137,11 +150,16 @@ def certify_rho(P_hat, F_hats, rho_guess: float) -> tuple[Fraction | None, list]
     return None, [is_posdef(_lyap_gap(P_hat, X, Fraction(1))) for X in FtPF]
 
 
-def certify(q, P: np.ndarray, mode_names, box: tuple[np.ndarray, np.ndarray]) -> Certificate:
+def certify(q, P: np.ndarray, mode_names, box: tuple[np.ndarray, np.ndarray],
+            adversarial: bool = True) -> Certificate:
     """Exact certificate and fixed-vs-float error bound of the quantized
     observer ``q`` (``quantize.Quantized``), with the design's common
     Lyapunov matrix ``P`` (n, n) as candidate and the declared input box
-    ``(lo, hi)`` (m + 2,) of ``w = [u, y, a]``."""
+    ``(lo, hi)`` (m + 2,) of ``w = [u, y, a]`` (the sensor range is its
+    ``y`` column). The estimate's error bound is the tightest of the
+    common-P formula, the per-mode exact l1 bound of the error system (one
+    mode) and its verified invariant ellipsoid (any switching; ``errbound``).
+    ``adversarial``: also run ``errbound.adversarial`` (a few seconds)."""
     n = q.n_states
     P_hat = dyadic(P / np.max(np.abs(P)))
     P_f = np.array([[float(x) for x in r] for r in P_hat])
@@ -177,13 +195,56 @@ def certify(q, P: np.ndarray, mode_names, box: tuple[np.ndarray, np.ndarray]) ->
         err = fixed_float_error(q.F_hat, q.G_hat, q.F, q.G, X, q.f_x, q.f_T, P_f, rho_hat, *box,
                                 inflate=1 + 1e-9)
         i = q.estimate_index
-        est_err = float(err[i] + (0.5 * 2.0 ** -q.f_T if q.f_x[i] > q.f_T else 0.0))
+        req = 0.5 * 2.0 ** -q.f_T if q.f_x[i] > q.f_T else 0.0      # final requantization
+        est_err = float(err[i] + req)
+        mode_err, method, adv = _error_system_bounds(q, box, rho_hat, adversarial)
+        if len(mode_err) == 1 and np.isfinite(mode_err[0]):
+            cand, how = float(mode_err[0]), "l1"
+        else:
+            cand, how = method
+        if cand + req < est_err:
+            est_err, method_name = cand + req, how
+            err = err.copy()
+            err[i] = min(err[i], cand)
+        else:
+            method_name = "pnorm"
         cap = (2.0 ** (q.state_width - 1) - 1) * lsb
         fits = bool(np.all(X + err <= cap))
         if not fits:
             bad = [i for i in range(n) if X[i] + err[i] > cap[i]]
             reasons.append(f"state bound + error bound exceeds the format of states {bad}")
+    if rho2 is None:
+        mode_err, method_name, adv = (), "pnorm", float("nan")
     certified = rho2 is not None and rho_hat < 1 and fits and ok_p
     return Certificate(certified=bool(certified), rho_hat=rho_hat, rho2_exact=rho2, P_hat=P_f,
                        modes=tuple(modes), error_bound=err, estimate_error_bound=est_err,
-                       fits_format=fits, reasons=tuple(reasons))
+                       fits_format=fits, reasons=tuple(reasons), mode_error=tuple(mode_err),
+                       estimate_error_method=method_name, adversarial_error=adv)
+
+
+def _error_system_bounds(q, box, rho_hat: float, adversarial: bool):
+    """Per-mode exact bounds (M,), the switched bound ``(value, "ellipsoid")``
+    (inf if none verifies) and the adversarial figure for the estimate
+    (``errbound``); the requantization of the estimate is not included."""
+    from . import errbound
+
+    lo, hi = box
+    m = q.n_heaters
+    es = errbound.error_system(q, lo, hi, float(lo[m]), float(hi[m]))
+    n, i = q.n_states, q.estimate_index
+    rows = np.hstack([np.zeros((n, n)), np.eye(n)])
+    pm = [errbound.mode_l1(es, k, rows) for k in range(q.n_modes)]
+    mode_err = [float(p[i]) if p is not None else float("inf") for p in pm]
+    sw = (float("inf"), "ellipsoid")
+    if q.n_modes > 1 and all(p is not None for p in pm):
+        scale = np.concatenate([q.state_bound, np.max(pm, axis=0)])
+        b = errbound.switched_bound(es, rows[i:i + 1], scale, min(rho_hat, 1 - 1e-9))
+        if b is not None:
+            sw = (max(float(b[0]), max(mode_err)), "ellipsoid")
+    adv = float("nan")
+    if adversarial:
+        try:
+            adv = errbound.adversarial(q, None, es).value
+        except (ValueError, np.linalg.LinAlgError):
+            pass
+    return mode_err, sw, adv

@@ -1,0 +1,369 @@
+"""The fixed-vs-float error of the quantized observer: its error system,
+certified bounds and an adversarial search (used by ``certify.py``).
+
+With the float observer ``x+ = F_k x + G_k w`` and the fixed-point one
+``xh+ = F_hat_k xh + G_hat_k w + r`` (``r``: the rounding of each row, in
+``[-LSB/2, LSB/2)`` of its state), the error ``e = xh - x`` obeys::
+
+    z = [x; e],   z+ = A_k z + B_k [w; r]
+    A_k = [[F_k, 0], [F_hat_k - F_k, F_hat_k]],   B_k = [[G_k, 0], [G_hat_k - G_k, I]]
+
+started at ``x0 = y0 1`` and ``e0`` within the init requantization (half an
+LSB of the states narrower than Q(f_T)). The coefficient error is driven by
+the float state itself, so bounding it through a box on ``|x|`` (the old
+``quantize.fixed_float_error``) multiplies the state bound by the
+coefficient error at every step; here the whole error system is bounded
+instead:
+
+* :func:`mode_l1` -- per mode, the exact worst-case peak of ``e_i`` (the
+  l1 norm of the error system's impulse response over the input box, the
+  start and the rounding), with a certified tail: the smallest valid bound
+  when that mode is held, and THE bound of a one-mode observer.
+* :func:`switched_bound` -- any switching: a verified invariant ellipsoid
+  of the error system common to all modes (S-procedure over the input box,
+  ``quantize._EllipsoidSDP`` generalised to a start segment and output
+  directions), checked with ``eigvalsh``.
+* :func:`adversarial` -- a lower bound: the worst mode sequence and
+  bang-bang inputs for ``+-e_est`` by the maximum principle on the error
+  system (the rounding left out: the firmware, not an adversary, chooses
+  it), replayed through the bit-exact integer model against the float
+  observer. The true supremum lies between it and the certified bound.
+"""
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class ErrorSystem:
+    """Augmented error system (module docstring).
+
+    A : (M, 2n, 2n);  B : (M, 2n, d + n) with ``d = m + 2``;
+    lo, hi : (d + n,) box of ``[w; r]``;  y_lo, y_hi : start range [degC];
+    s0 : (2n,) start direction ``[1; 0]``;  e0 : (n,) bound on ``|e0|``;
+    n : states."""
+
+    A: np.ndarray
+    B: np.ndarray
+    lo: np.ndarray
+    hi: np.ndarray
+    y_lo: float
+    y_hi: float
+    s0: np.ndarray
+    e0: np.ndarray
+    n: int
+
+
+def error_system(q, lo: np.ndarray, hi: np.ndarray, y_lo: float, y_hi: float) -> ErrorSystem:
+    """The error system of ``q`` (``quantize.Quantized``) for the declared
+    input box ``(lo, hi)`` (m + 2,) and sensor range."""
+    M, n = q.n_modes, q.n_states
+    d = q.G.shape[2]
+    lsb = np.ldexp(1.0, -np.asarray(q.f_x, dtype=int))
+    A = np.zeros((M, 2 * n, 2 * n))
+    B = np.zeros((M, 2 * n, d + n))
+    for k in range(M):
+        A[k, :n, :n] = q.F[k]
+        A[k, n:, :n] = q.F_hat[k] - q.F[k]
+        A[k, n:, n:] = q.F_hat[k]
+        B[k, :n, :d] = q.G[k]
+        B[k, n:, :d] = q.G_hat[k] - q.G[k]
+        B[k, n:, d:] = np.eye(n)
+    blo = np.concatenate([lo, -0.5 * lsb])
+    bhi = np.concatenate([hi, 0.5 * lsb])
+    e0 = np.where(np.asarray(q.f_x) < q.f_T, 0.5 * lsb, 0.0)
+    s0 = np.concatenate([np.ones(n), np.zeros(n)])
+    return ErrorSystem(A, B, blo, bhi, float(y_lo), float(y_hi), s0, e0, n)
+
+
+def _h0(es: ErrorSystem, c: np.ndarray) -> np.ndarray:
+    """Support of the start set for costates c (..., 2n)."""
+    s = c @ es.s0
+    return np.maximum(s * es.y_lo, s * es.y_hi) + np.abs(c[..., es.n:]) @ es.e0
+
+
+def _contraction(A: np.ndarray) -> tuple[np.ndarray, float] | None:
+    """A verified quadratic contraction ``||A z||_Q <= rho ||z||_Q`` of one
+    mode (Q from the discrete Lyapunov equation, rho by ``eigh``)."""
+    from scipy.linalg import eigh, solve_discrete_lyapunov
+
+    n2 = A.shape[0]
+    try:
+        Q = solve_discrete_lyapunov(A.T, np.eye(n2))
+        Q = (Q + Q.T) / 2
+        if np.linalg.eigvalsh(Q).min() <= 0:
+            return None
+        rho = float(np.sqrt(max(0.0, eigh(A.T @ Q @ A, Q, eigvals_only=True)[-1])))
+    except (np.linalg.LinAlgError, ValueError):
+        return None
+    return (Q, rho) if rho < 1 else None
+
+
+def mode_l1(es: ErrorSystem, k: int, rows: np.ndarray, rel_tol: float = 1e-6,
+            max_steps: int = 400_000) -> np.ndarray | None:
+    """Exact worst case of ``|r' z|`` for the output rows ``rows`` (K, 2n)
+    when mode ``k`` is held: ``sup_N [h0(c_N) + sum_t hW(B' c_t)]`` with
+    ``c_t = (A')^t r``, partial sums evaluated exactly (up to a ``1e-6``
+    relative margin) and the tail after K steps bounded by the verified
+    contraction of :func:`_contraction`. Returns (K,) or None."""
+    A, B = es.A[k], es.B[k]
+    con = _contraction(A)
+    if con is None:
+        return None
+    Q, rho = con
+    Qi = np.linalg.inv(Q)
+    Rc = np.linalg.cholesky(Q).T
+    wc, half = (es.lo + es.hi) / 2, (es.hi - es.lo) / 2
+    beta = float(np.linalg.norm(Rc @ (B @ wc))) + float(np.sqrt(half @ np.abs(B.T @ Q @ B) @ half))
+    z0 = max(np.linalg.norm(Rc @ (y * es.s0)) for y in (es.y_lo, es.y_hi)) + \
+        float(np.sqrt(es.e0 @ np.abs(Q[es.n:, es.n:]) @ es.e0))
+    tail_gain = beta / (1 - rho) + z0
+    Bk = 64
+    pows = [np.eye(A.shape[0])]
+    for _ in range(Bk - 1):
+        pows.append(pows[-1] @ A)
+    pows, AB = np.array(pows), pows[-1] @ A
+    R = np.asarray(rows, float)
+    K = len(R)
+    best = {1: np.full(K, -np.inf), -1: np.full(K, -np.inf)}
+    cum = {1: np.zeros(K), -1: np.zeros(K)}
+    Ct, steps = R.copy(), 0
+    while True:
+        blk = np.einsum("in,bnm->bim", Ct, pows)      # (Bk, K, 2n): r' A^(t+b)
+        V = blk @ B
+        for sg in (1, -1):
+            h = sg * (V @ wc) + np.abs(V) @ half
+            pre = cum[sg] + np.concatenate([np.zeros((1, K)), np.cumsum(h, axis=0)[:-1]])
+            best[sg] = np.maximum(best[sg], np.max(pre + _h0(es, sg * blk), axis=0))
+            cum[sg] = cum[sg] + h.sum(axis=0)
+        Ct = Ct @ AB
+        steps += Bk
+        if not np.all(np.isfinite(Ct)):
+            return None
+        tail = np.sqrt(np.einsum("in,nm,im->i", Ct, Qi, Ct)) * tail_gain
+        out = np.maximum(np.maximum(best[1], cum[1] + tail), np.maximum(best[-1], cum[-1] + tail))
+        if np.all(tail <= rel_tol * np.maximum(np.abs(out), 1e-300)) or steps >= max_steps:
+            break
+    return out * (1 + 1e-6) + 1e-15
+
+
+class _AugEllipsoid:
+    """Invariant ellipsoid ``{z : z' Q z <= 1}`` (coordinates ``z / s``) of
+    the error system common to all modes, S-procedure over the box
+    ``w = wc + D d``: ``lam + sum(mu_k) <= 1`` and
+    ``[[A'QA - lam Q, A'QH], [H'QA, H'QH - diag(mu)]] <= 0`` with
+    ``H = [B D, B wc]`` (the centre as one more unit input). The start
+    vertices ``y0 s0 + [0; +-e0]`` must lie inside. Minimises the
+    weighted ``r' Q^-1 r`` of the output rows; verified by ``eigvalsh``."""
+
+    def __init__(self, es: ErrorSystem, rows: np.ndarray, s: np.ndarray, solver: str = "CLARABEL"):
+        import cvxpy as cp
+
+        M, n2 = es.A.shape[0], es.A.shape[1]
+        wc, half = (es.lo + es.hi) / 2, (es.hi - es.lo) / 2
+        keep = half > 0
+        self.M, self.s, self.solver = M, s, solver
+        self.At = np.array([es.A[k] * (s[None, :] / s[:, None]) for k in range(M)])
+        self.H = [np.column_stack([es.B[k][:, keep] * half[keep], es.B[k] @ wc]) / s[:, None]
+                  for k in range(M)]
+        d = self.H[0].shape[1]
+        nz = np.flatnonzero(es.e0 > 0)
+        starts = []
+        for y in (es.y_lo, es.y_hi):
+            for bits in range(1 << len(nz)):
+                z = y * es.s0
+                for t, i in enumerate(nz):
+                    z = z.copy()
+                    z[es.n + i] = es.e0[i] * (1 if (bits >> t) & 1 else -1)
+                starts.append(z / s)
+        self.z0 = starts
+        self.R = np.asarray(rows, float) * s[None, :]          # r' z = (r s)' (z / s)
+        K = len(self.R)
+        Q = cp.Variable((n2, n2), symmetric=True)
+        mu = cp.Variable((M, d), nonneg=True)
+        t = cp.Variable(K)
+        self.om = cp.Parameter(nonneg=True)
+        cons = [Q >> 0] + [cp.quad_form(z, Q) <= 1 for z in self.z0]
+        for k in range(M):
+            Dk, Ak, Hk = self.At[k] - np.eye(n2), self.At[k], self.H[k]
+            cons.append(cp.sum(mu[k]) <= self.om * (1 - 1e-5))
+            blk = cp.bmat([[Dk.T @ Q + Q @ Dk + Dk.T @ Q @ Dk + self.om * Q, Ak.T @ Q @ Hk],
+                           [Hk.T @ Q @ Ak, Hk.T @ Q @ Hk - cp.diag(mu[k])]])
+            cons.append((blk + blk.T) / 2 + 1e-7 * self.om * np.eye(n2 + d) << 0)
+        for i in range(K):
+            r = self.R[i].reshape(n2, 1)
+            cons.append(cp.bmat([[cp.reshape(t[i], (1, 1), order="C"), r.T], [r, Q]]) >> 0)
+        self.Q, self.mu = Q, mu
+        self.prob = cp.Problem(cp.Minimize(cp.sum(t)), cons)
+
+    def solve(self, lam: float) -> np.ndarray | None:
+        import cvxpy as cp
+
+        self.om.value = 1.0 - lam
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                self.prob.solve(solver=self.solver, **({"max_iter": 200} if self.solver == "CLARABEL" else {}))
+        except (cp.error.SolverError, ValueError, ArithmeticError):
+            return None
+        if self.Q.value is None or self.mu.value is None:
+            return None
+        return self.verify(lam, self.Q.value, self.mu.value)
+
+    def verify(self, lam: float, Q: np.ndarray, mu: np.ndarray) -> np.ndarray | None:
+        """Independent ``eigvalsh`` check (the A'QA form); the bound on
+        ``|r' z|`` per output row, or None."""
+        Qv = (Q + Q.T) / 2 * (1 - 1e-7)
+        muv = np.maximum(mu, 0) * (1 + 1e-6) + 1e-14
+        if not (np.all(np.isfinite(Qv)) and np.all(np.isfinite(muv)) and np.linalg.eigvalsh(Qv).min() > 0):
+            return None
+        total = float(np.max(muv.sum(axis=1)))
+        if lam + total > 1:
+            t = (1 - lam) / total * (1 - 1e-9)
+            if not t > 0.5:
+                return None
+            Qv, muv = Qv * t, muv * t
+        if any(float(z @ Qv @ z) > 1 for z in self.z0):
+            return None
+        for k in range(self.M):
+            Ak, Hk = self.At[k], self.H[k]
+            if lam + muv[k].sum() > 1:
+                return None
+            blk = np.block([[Ak.T @ Qv @ Ak - lam * Qv, Ak.T @ Qv @ Hk],
+                            [Hk.T @ Qv @ Ak, Hk.T @ Qv @ Hk - np.diag(muv[k])]])
+            if np.linalg.eigvalsh((blk + blk.T) / 2).max() > 0:
+                return None
+        Qi = np.linalg.inv(Qv)
+        r = np.sqrt(np.einsum("in,nm,im->i", self.R, Qi, self.R)) * (1 + 1e-9)
+        return r if np.all(np.isfinite(r)) else None
+
+
+def switched_bound(es: ErrorSystem, rows: np.ndarray, scale: np.ndarray, rho: float,
+                   solver: str = "CLARABEL") -> np.ndarray | None:
+    """Bound on ``|r' z|`` (K,) under ANY switching: the best verified
+    common invariant ellipsoid over a few ``lam`` (None if none verifies).
+    ``scale`` (2n,) a rough size per coordinate (conditioning only)."""
+    if np.count_nonzero(es.e0) > 6:          # 2^k start vertices
+        return None
+    s = np.maximum(np.asarray(scale, float), 1e-300)
+    s = 2.0 ** np.round(np.log2(s))
+    sdp = _AugEllipsoid(es, rows, s, solver)
+    best = None
+    for f in (0.7, 0.4, 0.2, 0.1):
+        lam = 1.0 - (1.0 - rho ** 2) * f
+        b = sdp.solve(lam)
+        if b is not None:
+            best = b if best is None else np.minimum(best, b)
+    return best
+
+
+@dataclass(frozen=True)
+class Adversarial:
+    """Worst case found for ``sign * e_est``: the reached value [degC]
+    through the integer model (``reference.run_fixed``) against the float
+    observer on the same integer inputs, and the linear model's value."""
+
+    value: float
+    model_value: float
+    sign: int
+    modes: np.ndarray
+    y0: float
+    w: np.ndarray
+
+
+def _costates(AT, sig, c_end):
+    N = len(sig)
+    C = np.empty((N + 1, len(c_end)))
+    C[N] = c_end
+    for t in range(N - 1, -1, -1):
+        C[t] = AT[sig[t]] @ C[t + 1]
+    return C
+
+
+def worst_sequence(es: ErrorSystem, c_end: np.ndarray, N: int, iters: int = 8):
+    """Mode sequence, start and inputs (w only; rounding at 0) maximising
+    ``c_end' z[N]`` by the maximum principle (every constant mode, then
+    greedy Hamiltonian sweeps until no gain). Returns (value, sig, y0, w)."""
+    M = es.A.shape[0]
+    d = es.B.shape[2] - es.n
+    B = es.B[:, :, :d]
+    wc, half = ((es.lo + es.hi) / 2)[:d], ((es.hi - es.lo) / 2)[:d]
+    AT = np.transpose(es.A, (0, 2, 1))
+    BT = np.transpose(B, (0, 2, 1))
+
+    def value(sig):
+        C = _costates(AT, sig, c_end)
+        V = np.einsum("tnd,tn->td", B[sig], C[1:])
+        s = float(C[0] @ es.s0)
+        y0 = es.y_hi if s > 0 else es.y_lo
+        return float((V @ wc + np.abs(V) @ half).sum()) + s * y0, C, y0
+
+    best = max(((value(np.full(N, k))[0], np.full(N, k)) for k in range(M)), key=lambda t: t[0])
+    sig, cur = best[1], -np.inf
+    best = (best[0], sig.copy())
+    for _ in range(iters):
+        v, C, y0 = value(sig)
+        if v > best[0]:
+            best = (v, sig.copy())
+        if v <= cur + 1e-12 * abs(cur):
+            break
+        cur = v
+        z = y0 * es.s0
+        new = np.empty_like(sig)
+        for t in range(N):
+            c = C[t + 1]
+            Az = es.A @ z
+            gc = BT @ c
+            k = int(np.argmax(Az @ c + gc @ wc + np.abs(gc) @ half))
+            new[t] = k
+            z = Az[k] + B[k] @ (wc + np.where(gc[k] > 0, half, -half))
+        sig = new
+    v, sig = best
+    _, C, y0 = value(sig)
+    V = np.einsum("tnd,tn->td", B[sig], C[1:])
+    w = wc + np.where(V > 0, half, -half)
+    return v, sig, y0, w
+
+
+def horizon(A: np.ndarray, tol: float = 1e-4, cap: int = 20000) -> int:
+    r = max(float(np.max(np.abs(np.linalg.eigvals(a)))) for a in A)
+    if not r < 1:
+        return cap
+    return int(min(cap, max(200, np.ceil(np.log(tol) / np.log(r)))))
+
+
+def adversarial(q, model, es: ErrorSystem, N: int | None = None) -> Adversarial:
+    """Largest ``|estimate_fixed - estimate_float|`` [degC] found: the worst
+    sequences for ``+-e_est`` (:func:`worst_sequence`), quantized to the
+    API formats, run through ``reference.run_fixed`` and ``run_float``."""
+    from .fixedpoint import to_fixed
+    from .reference import run_fixed, run_float
+
+    n, m = q.n_states, q.n_heaters
+    N = N or horizon(es.A)
+    best = None
+    for sign in (1, -1):
+        c = np.zeros(2 * n)
+        c[n + q.estimate_index] = sign
+        v, sig, y0, w = worst_sequence(es, c, N)
+        u = np.zeros((N, q.n_api_inputs), dtype=np.int64)
+        for j in range(m):
+            u[:, j] = [to_fixed(x, int(q.f_u[j])) for x in w[:, j]]
+        if q.ambient_runtime:
+            u[:, m] = [to_fixed(x, q.f_T) for x in w[:, m + 1]]
+        y = np.array([to_fixed(x, q.f_T) for x in w[:, m]], dtype=np.int64)
+        y0i = to_fixed(y0, q.f_T)
+        tr = run_fixed(q, y0i, sig, u, y)
+        uf = u[:, :m] * np.ldexp(1.0, -q.f_u.astype(int))
+        af = (u[:, m] * 2.0 ** -q.f_T) if q.ambient_runtime else q.ambient_const * 2.0 ** -q.f_T
+        _, xf = run_float(q, y0i * 2.0 ** -q.f_T, sig, uf, y * 2.0 ** -q.f_T, af)
+        i = q.estimate_index
+        lsb = 2.0 ** -int(q.f_x[i])
+        err = np.abs(tr.x[:, i] * lsb - xf[:, i])
+        got = float(err.max())
+        if best is None or got > best.value:
+            best = Adversarial(got, float(v), sign, sig, y0, w)
+    return best
