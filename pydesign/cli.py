@@ -56,6 +56,8 @@ def _fp_overrides(args) -> dict:
         out["coef_bits"] = args.coef_bits
     if getattr(args, "state_bits", None):
         out["state_bits"] = args.state_bits
+    if getattr(args, "realization", None):
+        out["realization"] = args.realization
     return out
 
 
@@ -178,6 +180,8 @@ def make_parser() -> argparse.ArgumentParser:
                    help="emit even if the exact certificate fails (marked UNCERTIFIED)")
     g.add_argument("--coef-bits", type=int)
     g.add_argument("--state-bits", type=int)
+    g.add_argument("--realization", choices=("shift", "delta"),
+                   help="override fixed_point.realization (the hash covers it)")
     g.add_argument("--backend", choices=("fixed", "float32"), default="fixed",
                    help="fixed: integer C99 (certified); float32: float C99 for MCUs with an FPU")
     g.set_defaults(fn=cmd_generate)

@@ -290,7 +290,8 @@ def design_doc(result, files: dict) -> dict:
                       "realization": q.realization,
                       "f_x": q.f_x, "f_u": q.f_u, "f_T": q.f_T, "fv": q.fv,
                       "ambient_runtime": bool(q.ambient_runtime), "ambient_const": int(q.ambient_const),
-                      "estimate_index": int(q.estimate_index), "state_bound": q.state_bound},
+                      "estimate_index": int(q.estimate_index), "state_bound": q.state_bound,
+                      "dc_error_lsb": _dc_lsb(result)},
         "design": {"method": d.method, "region": d.region.name,
                    "z_region": getattr(d.z_region, "name", None),
                    "P": d.P, "rho": d.rho, "warnings": list(d.warnings),
@@ -307,6 +308,14 @@ def design_doc(result, files: dict) -> dict:
                         "adversarial_error": cert.adversarial_error},
     }
     return _plain(doc)
+
+
+def _dc_lsb(result) -> list:
+    """Per mode, the worst steady-state estimate difference fixed vs float
+    over constant in-range inputs [LSB of the estimate]."""
+    from ..core.quantize import dc_error_lsb, input_box
+
+    return dc_error_lsb(result.quantized, *input_box(result.model))
 
 
 # ------------------------------------------------------------- step plan

@@ -467,14 +467,21 @@ def _row_start(Mrow, fxi: int, fv, wc: int) -> int:
 
 def _round_half_up(x: float, e: int) -> int:
     """``floor(x * 2**e + 1/2)`` computed exactly (Fraction for safety)."""
+    v = math.ldexp(float(x), int(e))           # exact: a power-of-two scaling
+    if math.isfinite(v) and abs(v) < 2.0 ** 51 and (v == 0 or abs(v) > 2.0 ** -900):
+        return math.floor(v + 0.5)              # exact: v + 1/2 needs no rounding below 2^51
     from fractions import Fraction
 
     return int(np.floor(Fraction(x) * (Fraction(2) ** e) + Fraction(1, 2)))
 
 
-def _tables(W, f_x, f_u, fT, ws, wc, scaling, delta):
+def _tables(W, f_x, f_u, fT, ws, wc, scaling, delta, uniform: bool = False, pattern=None):
     """Integer tables for the state formats ``f_x``: ``(fv, coef, shift,
-    acc_bound, F_hat, G_hat)`` (see :func:`quantize`)."""
+    acc_bound, F_hat, G_hat)`` (see :func:`quantize`). ``uniform``: one
+    shift per row for all modes (the smallest of the modes' own), so the
+    generated step uses its fast row forms for every row. ``pattern``
+    (n, nv) bool: coefficients outside it are 0 (the step multiplies only
+    what some mode uses: the cost stays that of the pattern)."""
     M, n, _ = W.shape
     m = len(f_u)
     fv = np.concatenate([f_x, f_u, [fT, fT]]).astype(np.int64)
@@ -491,6 +498,19 @@ def _tables(W, f_x, f_u, fT, ws, wc, scaling, delta):
             coef[k, i] = c
             shift[k, i] = s
             accb[k, i] = acc
+    if uniform:
+        for i in range(n):
+            s = int(shift[:, i].min())
+            for k in range(M):
+                if shift[k, i] != s:
+                    coef[k, i], shift[k, i], accb[k, i] = _row(W[k, i], int(f_x[i]), fv, vmax, wc, s_max=s)
+                    if shift[k, i] != s:        # cannot happen (a smaller shift always fits)
+                        raise DesignError("no common row shift")
+    if pattern is not None:
+        coef = np.where(pattern[None], coef, 0)
+        for k in range(M):
+            for i in range(n):
+                accb[k, i] = sum(abs(int(x)) * v for x, v in zip(coef[k, i], vmax)) + (1 << (int(shift[k, i]) - 1))
     # Exact dyadic values: c * 2**(fv_j - f_x_i - s_i) (exact in float64).
     expo = fv[None, None, :] - f_x[None, :, None] - shift[:, :, None]
     What = np.ldexp(coef.astype(np.float64), expo.astype(np.int64))
@@ -542,6 +562,232 @@ def _error_proxy(F_hat, G_hat, F, G, X, f_x, fT, ws, P, lo, hi, est) -> float:
     if not np.all(X + err <= cap * (1 - 1e-6)):
         return float("inf")
     return float(err[est])
+
+
+def sensitivity(F: np.ndarray, G: np.ndarray, lo, hi, y_lo: float, y_hi: float, est: int,
+                tol: float = 1e-6, cap: int = 40000) -> tuple[np.ndarray, np.ndarray]:
+    """First-order worst-case effect [degC] of coefficient and rounding
+    errors on the estimate, per mode held (used to choose the formats).
+
+    With ``g_i(t) = e_est' F^t e_i`` (how an error injected into row ``i``
+    reaches the estimate ``t`` steps later), a unit error in coefficient
+    ``(i, j)`` perturbs row ``i`` by the operand ``v_j(t)``: for an input
+    column ``|v_j|`` is the declared input (``sum|g_i| half_j +
+    |sum g_i| |centre_j|``), for a state column it is the float state
+    itself, a response to the inputs and the start (the l1 norm of the
+    convolution ``g_i * (e_j' F^s G)`` over the box, plus the start). So
+    ``sum_ij |dW_ij| S_ij + sum_i R_i LSB_i / 2`` bounds the estimate's
+    error to first order (ignoring the error's effect on the dynamics).
+
+    Returns ``S`` (M, n, nv) and ``R`` (M, n) = ``sum_t |g_i(t)|``."""
+    from scipy.signal import fftconvolve
+
+    M, n, _ = F.shape
+    d = G.shape[2]
+    wc, half = (lo + hi) / 2, (hi - lo) / 2
+    ymax = max(abs(y_lo), abs(y_hi))
+    S = np.zeros((M, n, n + d))
+    R = np.zeros((M, n))
+    for k in range(M):
+        Fk, Gk = F[k], G[k]
+        g, P, s1 = [], [], []
+        c = np.zeros(n)
+        c[est] = 1.0
+        Pk = Gk.copy()
+        one = np.ones(n)
+        for t in range(cap):
+            g.append(c)
+            P.append(Pk)
+            s1.append(one)
+            c = c @ Fk
+            Pk = Fk @ Pk
+            one = Fk @ one
+            if t > 64 and t % 64 == 0 and max(np.abs(c).max(), np.abs(Pk).max()) < tol:
+                break
+        g, P, s1 = np.array(g), np.array(P), np.array(s1)       # (N, n), (N, n, d), (N, n)
+        if not (np.all(np.isfinite(g)) and np.all(np.isfinite(P))):
+            return np.full((M, n, n + d), np.inf), np.full((M, n), np.inf)
+        A1, A0 = np.abs(g).sum(axis=0), g.sum(axis=0)
+        R[k] = A1
+        S[k, :, n:] = A1[:, None] * half[None, :] + np.abs(A0)[:, None] * np.abs(wc)[None, :]
+        for j in range(n):
+            # (2N-1, n, d): from the inputs through x_j and an injection into row i to the estimate
+            h = fftconvolve(g[:, :, None], P[:, j, None, :], axes=0)
+            S[k, :, j] = (np.abs(h) @ half).sum(axis=0) + np.abs(h.sum(axis=0) @ wc) + \
+                A1 * np.abs(s1[:, j]).max() * ymax
+    return S, R
+
+
+def _proxy(S, R, W, F_hat_full, f_x, delta) -> float:
+    """``max_k sum_ij |W_hat - W| S + sum_i R LSB/2`` (:func:`sensitivity`)."""
+    lsb = np.ldexp(1.0, -np.asarray(f_x, dtype=int))
+    dW = np.abs(F_hat_full - W)
+    return float(np.max((dW * S).sum(axis=(1, 2)) + R @ (0.5 * lsb)))
+
+
+def _search_formats(W, F, G, X, f_max, f_u0, free_u, fT, ws, wc, scaling, delta, lo, hi, est, P):
+    """State formats (per-state headroom 0..7 below ``f_max``) and, for
+    heaters without a user-fixed format, input formats that minimise the
+    first-order error proxy (:func:`sensitivity`): fewer fraction bits of a
+    state or an input scale its column's coefficients up (the row shift is
+    set by the row's largest entry), so small entries are resolved more
+    finely, at the cost of coarser rounding. Coordinate descent from the
+    widest formats. A candidate whose quantized modes do not contract in
+    the design's ``P`` (float check; certify.py decides exactly) or whose
+    states would not fit is never taken; if no candidate passes, the cost
+    reference below is returned. Returns ``(f_x, f_u, tables, S)``."""
+    M, n, _ = W.shape
+    m = len(f_u0)
+    S, R = sensitivity(F, G, lo, hi, float(lo[m]), float(hi[m]), est)
+    cache = {}
+    # The cost reference: the widest formats at the best uniform headroom
+    # (the former choice). Candidates keep its split rows (pd_fixed.h,
+    # 16-bit coefficients) and multiply at most ~10 % more coefficients
+    # (finer formats resolve entries that used to round to 0), and every
+    # row has one shift for all modes (fast row forms): the step's
+    # instruction count grows by at most ~10 %.
+    base, why = None, None
+    for head in range(8):
+        try:
+            tb = _tables(W, f_max - head, f_u0, fT, ws, wc, scaling, delta, uniform=True)
+        except DesignError as e:
+            why = why or e
+            continue
+        sc = _error_proxy(tb[4], tb[5], F, G, X, f_max - head, fT, ws, P, lo, hi, est)
+        if base is None or sc < base[0]:
+            base = (sc, tb)
+    if base is None:
+        raise why
+    n_used = int((base[1][1] != 0).any(axis=0).sum())
+    max_used = n_used + max(1, n_used // 10)     # a MAC costs ~3-4 instructions: <= ~10 % more
+    split0 = _split_rows(base[1][1], wc)
+
+    def score(fx, fu):
+        key = (tuple(fx), tuple(fu))
+        if key not in cache:
+            try:
+                tabs = _tables(W, np.array(fx, dtype=np.int64), np.array(fu, dtype=np.int64), fT, ws, wc,
+                               scaling, delta, uniform=True)
+            except DesignError:
+                cache[key] = (np.inf, None)
+                return cache[key]
+            if np.any(split0 & ~_split_rows(tabs[1], wc)) or int((tabs[1] != 0).any(axis=0).sum()) > max_used:
+                cache[key] = (np.inf, None)
+                return cache[key]
+            fv, coef, shift, accb, F_hat, G_hat = tabs
+            full = np.concatenate([F_hat - np.eye(n) if delta else F_hat, G_hat], axis=2)
+            old = _error_proxy(F_hat, G_hat, F, G, X, np.array(fx), fT, ws, P, lo, hi, est)
+            v = _proxy(S, R, W, full, fx, delta) if np.isfinite(old) else np.inf
+            cache[key] = (v, tabs)
+        return cache[key]
+
+    def descend(fx, fu):
+        for _ in range(6):
+            improved = False
+            for i in range(n + m):
+                if i >= n and not free_u[i - n]:
+                    continue
+                for step in (-1, 1, -2, 2, -4, 4, -8):
+                    tx, tu = list(fx), list(fu)
+                    if i < n:
+                        tx[i] += step
+                        if not (f_max[i] - 12 <= tx[i] <= f_max[i]):
+                            continue
+                    else:
+                        tu[i - n] += step
+                        if not (0 <= tu[i - n] <= f_u0[i - n]):
+                            continue
+                    if score(tx, tu)[0] < score(fx, fu)[0] * (1 - 1e-9):
+                        fx, fu, improved = tx, tu, True
+            if not improved:
+                break
+        return fx, fu
+
+    # Starts: the two best uniform headrooms, each with the widest input
+    # formats and with 10 fewer input bits (a coordinate descent alone
+    # stops in local minima of this staircase function).
+    fx0, fu0 = list(map(int, f_max)), list(map(int, f_u0))
+    unif = sorted(([f - h for f in fx0] for h in range(8)), key=lambda c: score(c, fu0)[0])[:2]
+    starts = [(c, fu0) for c in unif]
+    if any(free_u):
+        fu_lo = [max(0, f - 10) if fr else f for f, fr in zip(fu0, free_u)]
+        starts += [(c, fu_lo) for c in unif]
+    ends = [descend(list(c), list(u)) for c, u in starts]
+    # The proxy is first order (it ignores how the coefficient error moves
+    # the poles): the few best candidates are ranked by the exact per-mode
+    # worst case of the error system instead (errbound.mode_l1).
+    ranked = sorted((v[0], k) for k, v in cache.items() if np.isfinite(v[0]))
+    top = list(dict.fromkeys([k for _, k in ranked[:4]] + [(tuple(a), tuple(b)) for a, b in ends]))
+    if top:
+        exact = {k: _exact_error(cache[k][1], k[0], F, G, lo, hi, fT, est) for k in top}
+        k = min(top, key=lambda t: (exact[t], cache[t][0]))
+        fx, fu = list(k[0]), list(k[1])
+    else:
+        fx, fu = min(ends, key=lambda e: score(*e)[0])
+    v, tabs = score(fx, fu)
+    if tabs is None or not np.isfinite(v):
+        tb = base[1]
+        return tb[0][:len(fx)].astype(np.int64), np.array(f_u0, dtype=np.int64), tb, S
+    return np.array(fx, dtype=np.int64), np.array(fu, dtype=np.int64), tabs, S
+
+
+def _exact_error(tabs, f_x, F, G, lo, hi, fT: int, est: int) -> float:
+    """Largest over the modes of the exact worst-case estimate error with
+    that mode held (``errbound.mode_l1``) for candidate tables; inf if
+    it cannot be computed."""
+    from types import SimpleNamespace
+
+    from . import errbound
+
+    M, n = F.shape[:2]
+    q = SimpleNamespace(n_modes=M, n_states=n, F=F, G=G, F_hat=tabs[4], G_hat=tabs[5],
+                        f_x=np.asarray(f_x), f_T=fT)
+    m = G.shape[2] - 2
+    es = errbound.error_system(q, lo, hi, float(lo[m]), float(hi[m]))
+    row = np.zeros((1, 2 * n))
+    row[0, n + est] = 1.0
+    worst = 0.0
+    for k in range(M):
+        b = errbound.mode_l1(es, k, row, rel_tol=1e-3)
+        if b is None:
+            return float("inf")
+        worst = max(worst, float(b[0]))
+    return worst
+
+
+def _split_rows(coef, wc: int) -> np.ndarray:
+    """Rows (n,) bool that the ARMv6-M step sums in 32-bit halves
+    (pd_fixed.h "Split multiplies": 16-bit coefficients with
+    ``sum |c| <= 65535`` and negative + positive sums ``<= 65536`` in every
+    mode); for wider coefficients none."""
+    if wc > 16:
+        return np.zeros(coef.shape[1], dtype=bool)
+    a = np.abs(coef).sum(axis=2).max(axis=0)
+    neg = np.where(coef < 0, -coef, 0).sum(axis=2).max(axis=0)
+    pos = np.where(coef > 0, coef, 0).sum(axis=2).max(axis=0)
+    return (a <= 65535) & (neg + pos <= 65536)
+
+
+def dc_error_lsb(q, lo, hi) -> np.ndarray:
+    """Per mode (M,), the largest steady-state difference between the
+    quantized and the float observer's estimate over constant inputs in the
+    declared box, in LSB of the estimate: ``sum_j |K_hat - K|_j max|w_j|``
+    with the DC gains of :func:`dc_gain`, times ``2**f_T``."""
+    dk = dc_gain(q.F_hat, q.G_hat, q.estimate_index) - dc_gain(q.F, q.G, q.estimate_index)
+    return np.abs(dk) @ np.maximum(np.abs(lo), np.abs(hi)) * 2.0 ** q.f_T
+
+
+def dc_gain(F: np.ndarray, G: np.ndarray, est: int) -> np.ndarray:
+    """Steady-state gain (M, m + 2) from ``w = [u, y, a]`` to the estimate
+    per mode: ``e_est' (I - F_k)^-1 G_k`` (inf where ``I - F_k`` is singular)."""
+    M, n, _ = F.shape
+    out = np.full((M, G.shape[2]), np.inf)
+    for k in range(M):
+        try:
+            out[k] = np.linalg.solve((np.eye(n) - F[k]).T, np.eye(n)[est]) @ G[k]
+        except np.linalg.LinAlgError:
+            pass
+    return out
 
 
 def state_bounds(sampled, design, method: str = "ellipsoid") -> np.ndarray:
@@ -606,29 +852,10 @@ def quantize(sampled, design, fp, heater_frac_bits=None, state_bound=None) -> Qu
                     for l, fb in enumerate(heater_frac_bits)], dtype=np.int64)
     delta = fp.realization == "delta"
     W = np.concatenate([F - np.eye(n) if delta else F, G], axis=2)  # (M, n, nv)
-    # Headroom: the bound gives the most fraction bits f_max a state may
-    # have; fewer are always safe. More state bits also scale the input
-    # columns of every row up, which can force a smaller row shift (coarser
-    # coefficients), so a few uniform headrooms are tried and the one with
-    # the smallest predicted fixed-vs-float error (certify.py's formula, in
-    # float) is kept; the exact certificate is still certify.py's. A
-    # headroom whose input coefficients do not fit the coefficient word even
-    # at shift 1 is skipped (more headroom scales them down); only when none
-    # fits is that an error.
-    best, why = None, None
-    for head in range(8):
-        f_x = f_max - head
-        try:
-            tabs = _tables(W, f_x, f_u, fT, ws, wc, fp.scaling, delta)
-        except DesignError as e:
-            why = why or e
-            continue
-        score = _error_proxy(tabs[4], tabs[5], F, G, X, f_x, fT, ws, design.P, lo, hi, model.estimate_index)
-        if best is None or score < best[0]:
-            best = (score, f_x, tabs)
-    if best is None:
-        raise why
-    _, f_x, (fv, coef, shift, accb, F_hat, G_hat) = best
+    free_u = [fb is None for fb in heater_frac_bits]
+    best = _search_formats(W, F, G, X, f_max, f_u, free_u, fT, ws, wc, fp.scaling, delta, lo, hi,
+                           model.estimate_index, design.P)
+    f_x, f_u, (fv, coef, shift, accb, F_hat, G_hat), _ = best
     amb_const = 0 if model.ambient_runtime else to_fixed(model.ambient_value, fT)
     return Quantized(
         state_width=ws, coef_width=wc, scaling=fp.scaling,

@@ -979,8 +979,51 @@ def cost_trajectory(doc: dict, n_steps: int = 500, seed: int = 1, real=None):
     return y0, modes, u[:n_steps], y[:n_steps]
 
 
+def saturating_trajectory(doc: dict, n_steps: int = 200):
+    """A fixed-point trajectory that drives every row into saturation:
+    inputs and sensor at the int32 extremes, flipping every 3 steps, every
+    mode in turn (the clamping path of each row's finish)."""
+    M = len(doc["modes"])
+    nu = len(doc["inputs"])
+    k = np.arange(n_steps)
+    hi, lo = (1 << 31) - 1, -(1 << 31)
+    flip = (k // 3) % 2 == 0
+    y = np.where(flip, hi, lo).astype(np.int64)
+    u = np.where(flip[:, None], lo, hi).repeat(max(nu, 1), axis=1)[:, :nu].astype(np.int64)
+    modes = (k // 5) % M
+    return int(hi), modes, u.reshape(n_steps, nu), y
+
+
+# Project goals (issue 3 / 12): checked by target-report and bench_target.
+GOAL_FLASH = 1536        # bytes, 16-bit observer, linked (every CPU)
+GOAL_M0_VS_DOUBLE = 0.1
+
+
+def m4_goal(macs: int) -> float:
+    """The Cortex-M4 goal: instructions per step <= 1.3 x (3 x MACs) + 30."""
+    return 1.3 * 3 * macs + 30
+
+
+def stack_note(static: int | None, measured: int | None) -> str:
+    """How the emulated stack figure relates to ``-fstack-usage``: the
+    emulation counts the bytes one step really WRITES below the caller's
+    frame, callees included; the static figure is the frame the compiler
+    reserves for ``<prefix>_step`` alone (pushed registers + locals)."""
+    if static is None or measured is None:
+        return "not compared"
+    if measured == static:
+        return "consistent (equal)"
+    if measured < static:
+        return (f"consistent: emulated {static - measured} B below the static frame (reserved slots "
+                "not written on the measured path)")
+    return f"emulated exceeds the static frame by {measured - static} B: callees' frames (libgcc helpers)"
+
+
 def report(out_dir, cpu: str, work_dir=None, pil_steps: int = 0, cost_steps: int = 300) -> list[str]:
-    """Lines of ``pydesign target-report``."""
+    """Lines of ``pydesign target-report``: sizes, exact instructions per
+    step over an in-range and a saturating trajectory (the worst case is
+    the larger), the stack figures compared, and the project goals with
+    PASS / MISS."""
     tb = build(out_dir, cpu, work_dir=work_dir, harness=emulator_missing() is None)
     rep = size_report(tb)
     lines = rep.lines()
@@ -998,11 +1041,43 @@ def report(out_dir, cpu: str, work_dir=None, pil_steps: int = 0, cost_steps: int
         lines.append(f"step cost  : {c['min']}..{c['max']} instructions (exact, emulated, {cost_steps} "
                      f"in-range steps, all modes); est. {c['cycles_min']}..{c['cycles_max']} cycles "
                      f"({_TABLE_NOTE[tb.cpu.family]})")
+        worst = c["max"]
+        if tb.backend == "fixed":
+            cs = pil.step_cost(*saturating_trajectory(tb.doc)).summary()
+            worst = max(worst, cs["max"])
+            lines.append(f"saturating : {cs['min']}..{cs['max']} instructions (int32-extreme inputs, every row "
+                         f"clamping, all modes); est. {cs['cycles_min']}..{cs['cycles_max']} cycles")
+            lines.append(f"worst case : {worst} instructions per step (max over both paths)")
+        lines.append(f"stack check: static {rep.stack_step} B vs emulated {rep.stack_measured} B: "
+                     + stack_note(rep.stack_step, rep.stack_measured))
+        lines += goal_lines(tb, rep, worst)
         if pil_steps:
             lines.append("pil check  : " + pil_check(tb, out_dir, n_random=pil_steps).verdict)
     else:
         lines.append(f"step cost  : not measured: {emulator_missing()}")
     return lines
+
+
+def goal_lines(tb, rep, worst: int) -> list[str]:
+    """The project goals that one folder on one CPU can show, PASS/MISS."""
+    out = []
+
+    def goal(ok, text):
+        out.append(f"goal       : {'PASS' if ok else 'MISS'}  {text}")
+    goal(not rep.soft_float, "no soft-float calls")
+    if tb.backend == "fixed":
+        mac = macs_per_step(tb.doc)
+        if tb.cpu.name.startswith("cortex-m4"):
+            b = m4_goal(mac["max"])
+            goal(worst <= b, f"Cortex-M4 instr/step {worst} <= 1.3 x 3 x {mac['max']} MACs + 30 = {b:.1f} "
+                             "(worst of in-range and saturating)")
+        if int(tb.doc["quantized"]["coef_width"]) <= 16:
+            goal(rep.flash_linked <= GOAL_FLASH, f"flash {rep.flash_linked} B (linked) <= {GOAL_FLASH} B "
+                                                 "(16-bit observer)")
+        if tb.cpu.family == "v6m":
+            out.append(f"goal       : n/a   M0+ fixed <= {GOAL_M0_VS_DOUBLE} x double: needs the double "
+                       "build of the design (bench/bench_target.py)")
+    return out
 
 
 _TABLE_NOTE = {"v6m": "ARM DDI 0484C Table 3.1", "m3": "ARM DDI 0337I Table 3.1",
