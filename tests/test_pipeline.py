@@ -238,3 +238,36 @@ def test_format_search_skips_formats_that_cannot_hold_a_coefficient(tmp_path, ca
     assert r.certificate.certified is certified
     f_max = np.array([quantize._frac_bits_for(b, q.state_width, 1) for b in q.state_bound])
     assert np.all(q.f_x < f_max)                 # the most-fraction-bit format was skipped
+
+
+@pytest.mark.parametrize("real", ["delta", "shift"])
+def test_fixed_vs_float_bound_is_tight_and_exact_plant_error_small(real):
+    """Issue 12 at 16-bit coefficients: the certified fixed-vs-float
+    estimate bound (error system, any switching) is above what the
+    adversarial search reaches through the integer model and within 4x of
+    it; on an exact sampled plant (no mismatch, no noise) the fixed-point
+    estimate stays close to the float one after start-up, and the quantized
+    observer amplifies sensor noise as the float design does (H2, per mode)."""
+    from pydesign.studies import sweep
+    from pydesign.studies.data import to_int
+
+    r = pipeline.build(FUSER, coef_bits=16, realization=real)
+    q, c = r.quantized, r.certificate
+    assert c.certified and c.estimate_error_method == "ellipsoid"
+    assert c.adversarial_error <= c.estimate_error_bound <= 4 * c.adversarial_error, c
+    assert max(c.mode_error) <= c.estimate_error_bound
+    worst = 0.0
+    for idx in range(2):
+        tr = sweep.simulate_plant(r.model, 4000, 7, idx, mismatch=0.0)
+        ui, ai, yi = to_int(tr.u, q.f_u), to_int(tr.ambient.reshape(-1, 1), np.array([q.f_T])), \
+            to_int(tr.y_clean.reshape(-1, 1), np.array([q.f_T]))[:, 0]
+        U = np.column_stack([ui, ai]) if q.ambient_runtime else ui
+        fx = reference.run_fixed(q, int(yi[0]), tr.modes, U, yi)
+        fl, _ = reference.run_float(q, tr.y_clean[0], tr.modes, tr.u, tr.y_clean, tr.ambient)
+        worst = max(worst, float(np.abs(fx.est * 2.0 ** -q.f_T - fl)[600:].max()))
+    assert worst <= c.estimate_error_bound
+    assert worst <= (0.04 if real == "delta" else 0.5), worst       # measured 0.025 / 0.36
+    m = q.n_heaters
+    ratio = sweep.noise_gain_per_mode(q.F_hat, q.G_hat[:, :, m], q.estimate_index) / \
+        sweep.noise_gain_per_mode(q.F, q.G[:, :, m], q.estimate_index)
+    assert np.all(np.abs(ratio - 1) <= 0.1), ratio

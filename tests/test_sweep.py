@@ -410,3 +410,48 @@ def test_sweep_cpu_bad_choice_is_exit_2(tmp_path, cpu, needle):
     assert r.returncode == 2 and needle in r.stderr and r.stderr.count("\n") == 1, r.stderr
     assert not (tmp_path / "o").exists()
     assert target.get_cpu("m0+").name == "cortex-m0plus"
+
+
+def test_sweep_pick_ships_generate_check_target_report(tmp_path):
+    """Issue 12: ``sweep --cpu`` writes ``recommended.toml``, a design file
+    ``generate`` accepts as is (region scaled by the pick's speed, its word
+    lengths and realization); it prints the generate command and the pick's
+    instructions, cycles, flash and RAM; the generated folder passes
+    ``check`` and ``target-report`` shows the worst case over both paths
+    within the M4 goal; the report renders in headless Chromium."""
+    from pydesign.verify import target
+
+    _require(target.toolchain_missing() or target.emulator_missing())
+    out = tmp_path / "sw"
+    r = run_cli("sweep", FUSER, "--out", out, "--no-progress", "--no-verify", "--cpu", "m4",
+                "--coef-bits", "16", "--state-bits", "32", "--speeds", "1", "--realizations", "delta",
+                "--noise", "0.1", "--adc-bits", "0", "--datasets", "1", "--steps", "1000",
+                "--target-rms", "5", "--workers", "1")
+    assert r.returncode == 0, r.stderr[-3000:]
+    rec = out / "recommended.toml"
+    assert rec.is_file() and f"pydesign generate {out}/recommended.toml" in r.stdout
+    assert "instructions/step" in r.stdout and "flash" in r.stdout and "state RAM" in r.stdout
+    doc = json.loads((out / "results.json").read_text())
+    pick = doc["recommendation"]["config"]
+    sp = _spec.load(rec)[0]
+    base = _spec.load(FUSER)[0]
+    assert sp.fixed_point.realization == pick["realization"] and sp.fixed_point.coef_bits == pick["coef_bits"]
+    assert sp.region.c == pytest.approx(base.region.c * pick["speed"])
+    assert sp.thermal == base.thermal and sp.modes == base.modes
+    obs = tmp_path / "obs"
+    g = run_cli("generate", rec, "--out", obs)
+    assert g.returncode == 0, g.stderr[-2000:]
+    c = run_cli("check", obs, "--steps", "2000")
+    assert c.returncode == 0 and "PASS" in c.stdout, c.stdout[-2000:]
+    t = run_cli("target-report", obs, "--cpu", "cortex-m4")
+    assert t.returncode == 0, t.stderr[-2000:]
+    assert "saturating :" in t.stdout and "worst case :" in t.stdout
+    worst = int(t.stdout.split("worst case :")[1].split()[0])
+    assert worst == pick["instr_max"]                       # the sweep ranked by the same figure
+    assert "PASS  Cortex-M4 instr/step" in t.stdout, t.stdout
+    if _chromium():
+        dom = subprocess.run([_chromium(), "--headless", "--no-sandbox", "--disable-gpu",
+                              f"--user-data-dir={tmp_path / 'profile'}", "--dump-dom",
+                              (out / "report.html").resolve().as_uri()],
+                             capture_output=True, text=True, timeout=180).stdout
+        assert "Recommendation" in dom

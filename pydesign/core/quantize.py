@@ -660,7 +660,7 @@ def _search_formats(W, F, G, X, f_max, f_u0, free_u, fT, ws, wc, scaling, delta,
         raise why
     n_used = int((base[1][1] != 0).any(axis=0).sum())
     max_used = n_used + max(1, n_used // 10)     # a MAC costs ~3-4 instructions: <= ~10 % more
-    split0 = _split_rows(base[1][1], wc)
+    split0 = _split_rows(base[1][1], wc, base[1][2], ws, delta)
 
     def score(fx, fu):
         key = (tuple(fx), tuple(fu))
@@ -671,7 +671,7 @@ def _search_formats(W, F, G, X, f_max, f_u0, free_u, fT, ws, wc, scaling, delta,
             except DesignError:
                 cache[key] = (np.inf, None)
                 return cache[key]
-            if np.any(split0 & ~_split_rows(tabs[1], wc)) or int((tabs[1] != 0).any(axis=0).sum()) > max_used:
+            if np.any(split0 & ~_split_rows(tabs[1], wc, tabs[2], ws, delta)) or int((tabs[1] != 0).any(axis=0).sum()) > max_used:
                 cache[key] = (np.inf, None)
                 return cache[key]
             fv, coef, shift, accb, F_hat, G_hat = tabs
@@ -755,17 +755,31 @@ def _exact_error(tabs, f_x, F, G, lo, hi, fT: int, est: int) -> float:
     return worst
 
 
-def _split_rows(coef, wc: int) -> np.ndarray:
-    """Rows (n,) bool that the ARMv6-M step sums in 32-bit halves
-    (pd_fixed.h "Split multiplies": 16-bit coefficients with
+def _split_rows(coef, wc: int, shift=None, ws: int = 32, delta: bool = False) -> np.ndarray:
+    """Cheap-row flags (k, n) bool that set the step's cost (mirrors
+    ``emit.step_plan``'s conditions, which it re-proves): the ARMv6-M
+    half-word sums (pd_fixed.h "Split multiplies": 16-bit coefficients with
     ``sum |c| <= 65535`` and negative + positive sums ``<= 65536`` in every
-    mode); for wider coefficients none."""
-    if wc > 16:
-        return np.zeros(coef.shape[1], dtype=bool)
-    a = np.abs(coef).sum(axis=2).max(axis=0)
-    neg = np.where(coef < 0, -coef, 0).sum(axis=2).max(axis=0)
-    pos = np.where(coef > 0, coef, 0).sum(axis=2).max(axis=0)
-    return (a <= 65535) & (neg + pos <= 65536)
+    mode; 32-bit: the same sums of the high halves for the uint32 ``XA``)
+    and, with ``shift``, the form-A finish (``w + s <= 62`` and the offset
+    sum below 2^63)."""
+    c = coef if wc <= 16 else np.floor_divide(coef, 1 << 16)
+    a = np.abs(c).sum(axis=2).max(axis=0)
+    neg = np.where(c < 0, -c, 0).sum(axis=2).max(axis=0)
+    pos = np.where(c > 0, c, 0).sum(axis=2).max(axis=0)
+    out = [((a <= 65535) if wc <= 16 else np.ones(len(a), bool)) & (neg + pos <= 65536)]
+    if shift is not None:
+        M, n, nv = coef.shape
+        vmax = [1 << (ws - 1)] * n + [1 << 31] * (nv - n)
+        fa = np.zeros(n, dtype=bool)
+        for i in range(n):
+            sh = int(shift[:, i].min())
+            if ws + sh <= 62 and (shift[:, i] == sh).all():
+                worst = max(sum(abs(int(x)) * v for x, v in zip(coef[k, i], vmax)) for k in range(M))
+                worst += (1 << (ws - 1 + sh)) + (1 << (sh - 1)) + ((1 << (ws - 1 + sh)) if delta else 0)
+                fa[i] = worst <= INT64_MAX
+        out.append(fa)
+    return np.array(out)
 
 
 def dc_error_lsb(q, lo, hi) -> np.ndarray:

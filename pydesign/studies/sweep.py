@@ -80,7 +80,8 @@ FIELDS = (
     "rms_c", "max_c", "rms_worst_set_c", "settle_mean_s", "settle_max_s", "unsettled", "switches",
     "ff_rms_c", "ff_max_c", "roundoff_pred_c", "roundoff_pred_worst_mode_c", "roundoff_meas_c",
     "roundoff_ratio", "dither", "noise_gain", "log_rms_c", "log_max_c", "log_ff_max_c",
-    "code_bytes", "instr_per_step",
+    "code_bytes", "instr_per_step", "instr_max", "cycles_max", "flash_linked", "state_bytes",
+    "adversarial_c",
 )
 
 
@@ -858,7 +859,8 @@ def run_chunk(spec_text: str, spec_name: str, group: Group, points: list, traj: 
                         "rho_design": des.rho, "rho_hat": cert.rho_hat, "spectral_radius": sr,
                         "pole_disp_max": disp, "poles_in_region": inreg,
                         "gain_max": float(np.max(np.abs(des.L))), "shift_mean": shift_mean,
-                        "error_bound_c": cert.estimate_error_bound})
+                        "error_bound_c": cert.estimate_error_bound,
+                        "adversarial_c": _finite_or_none(cert.adversarial_error)})
             row.update(lg)
             if bs.size:
                 vm = valid[bs]
@@ -949,8 +951,13 @@ def _target_costs(ok, rows, cpu: str) -> None:
             doc = tb.doc
             y0, modes, u, y = random_trajectories(doc, 500, seed=1)[0]
             modes = np.where(modes < len(doc["modes"]), modes, 0)   # valid modes only
-            cost = target.PilObserver(tb).step_cost(y0, modes, u, y).summary()
-            by_point[pid] = {"code_bytes": int(size.flash), "instr_per_step": float(cost["mean"])}
+            pil = target.PilObserver(tb)
+            cost = pil.step_cost(y0, modes, u, y).summary()
+            sat = pil.step_cost(*target.saturating_trajectory(doc)).summary()
+            by_point[pid] = {"code_bytes": int(size.flash), "instr_per_step": float(cost["mean"]),
+                             "instr_max": int(max(cost["max"], sat["max"])),
+                             "cycles_max": int(max(cost["cycles_max"], sat["cycles_max"])),
+                             "flash_linked": int(size.flash_linked), "state_bytes": size.state_size}
     for row in rows:
         c = by_point.get(row["point"])
         if c:
@@ -1156,17 +1163,20 @@ def configs(rows: list) -> list[dict]:
                     "sat_count": sum(r["sat_count"] or 0 for r in rs),
                     "overflow_count": sum(r["overflow_count"] or 0 for r in rs),
                     "instr_per_step": rs[0].get("instr_per_step"),
+                    **{k: rs[0].get(k) for k in ("instr_max", "cycles_max", "flash_linked", "state_bytes",
+                                                   "error_bound_c", "adversarial_c")},
                     "point": rs[0]["point"]})
     return out
 
 
 def cost_key(c: dict) -> tuple:
-    """Cheapest first: instructions per step (when measured), then
-    coefficient bits (flash, multiply width), state bits (RAM, arithmetic
+    """Cheapest first: worst-case instructions per step (in-range and
+    saturating paths, when measured on a CPU), flash, then coefficient bits (flash, multiply width), state bits (RAM, arithmetic
     width), ADC bits (hardware), shift before delta (one add per row less)."""
-    ins = c.get("instr_per_step")
+    ins = c.get("instr_max") if c.get("instr_max") is not None else c.get("instr_per_step")
     adc = c["adc_bits"] if c["adc_bits"] else 64  # "no ADC" = ideal, the most expensive
-    return (ins if ins is not None else math.inf, c["coef_bits"], c["state_bits"], adc,
+    fl = c.get("flash_linked")
+    return (ins if ins is not None else math.inf, fl if fl is not None else 0, c["coef_bits"], c["state_bits"], adc,
             c["realization"] == "delta")
 
 
@@ -1306,16 +1316,79 @@ def verify_recommendation(res: SweepResult, seed_offset: int = 1000, tries: int 
 
 
 # =============================================================== outputs
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        return repr(v)
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    raise DesignError(f"cannot write {v!r} to TOML")
+
+
+def _toml_table(name: str, d: dict) -> list[str]:
+    """``[name]`` with scalar keys, then ``[[name.key]]`` for lists of
+    tables (an intersection's parts)."""
+    out = [f"[{name}]"] + [f"{k} = {_toml_value(v)}" for k, v in d.items() if not isinstance(v, list)]
+    for k, v in d.items():
+        if isinstance(v, list):
+            for part in v:
+                out += ["", f"[[{name}.{k}]]"] + [f"{pk} = {_toml_value(pv)}" for pk, pv in part.items()]
+    return out
+
+
+def recommended_toml(spec_text: str, spec_name: str, config: dict) -> str:
+    """The design file of a sweep's pick: the swept file with its
+    ``[region]`` scaled by the pick's speed and its ``[fixed_point]``
+    word lengths and realization replaced (every other line kept); the
+    result is re-parsed and checked to hold exactly those values, so
+    ``pydesign generate`` accepts it as is."""
+    from ..core import spec as _spec
+
+    spec = _spec.parse(spec_text, spec_name)
+    region = scale_region(spec.region.model_dump(), float(config["speed"]))
+    fp = spec.fixed_point.model_dump()
+    fp.update(realization=config["realization"], coef_bits=int(config["coef_bits"]),
+              state_bits=int(config["state_bits"]))
+    keep, skip = [], False
+    for line in spec_text.splitlines():
+        t = line.strip()
+        if t.startswith("["):
+            head = t.strip("[]").split("]")[0].strip()
+            skip = head in ("region", "fixed_point") or head.startswith(("region.", "fixed_point."))
+        if not skip:
+            keep.append(line)
+    while keep and not keep[-1].strip():
+        keep.pop()
+    adc = f", {config['adc_bits']}-bit ADC" if config.get("adc_bits") else ""
+    text = "\n".join(keep + [
+        "", f"# pydesign sweep pick: speed {config['speed']:g} (region scaled), {config['realization']}, "
+        f"{config['coef_bits']}-bit coefficients, {config['state_bits']}-bit states{adc}",
+        *_toml_table("region", region), "", *_toml_table("fixed_point", fp)]) + "\n"
+    got = _spec.parse(text, "recommended.toml")
+    if got.region.model_dump() != region or got.fixed_point.model_dump() != fp:
+        raise DesignError(f"{spec_name}: could not write the recommended design file "
+                          "(region or fixed_point not at top level)")
+    return text
+
+
 def write_outputs(res: SweepResult, out_dir) -> Path:
-    """Write ``report.html``, ``results.csv`` and ``results.json`` into
-    ``out_dir`` atomically (all or nothing)."""
+    """Write ``report.html``, ``results.csv``, ``results.json`` and, when
+    there is a recommendation, ``recommended.toml`` (:func:`recommended_toml`)
+    into ``out_dir`` atomically (all or nothing)."""
     from ..atomic import atomic_dir
 
     out = Path(out_dir).absolute()
     if out.exists() and (not out.is_dir() or (any(out.iterdir()) and not (out / "results.json").is_file())):
         raise DesignError(f"{out} exists and is not a sweep output folder; refusing to replace it")
     html_text = build_report(res)               # every failure happens before any disk write
+    rec = (res.recommendation or {}).get("config")
+    rec_text = recommended_toml(res.spec_text, res.spec_name, rec) if rec else None
     with atomic_dir(out) as tmp:
+        if rec_text is not None:
+            (tmp / "recommended.toml").write_text(rec_text, encoding="utf-8")
         mask = os.umask(0)
         os.umask(mask)
         os.chmod(tmp, 0o777 & ~mask)
@@ -1864,8 +1937,15 @@ def cli_sweep(args) -> int:
     rec = res.recommendation or {}
     if rec.get("config"):
         c = rec["config"]
+        cost = ""
+        if c.get("instr_per_step") is not None:
+            cost = (f"; {grid.cpu}: {c['instr_per_step']:.0f} instructions/step in range, worst "
+                    f"{c.get('instr_max')} (saturating path included), <= {c.get('cycles_max')} cycles, "
+                    f"flash {c.get('flash_linked')} B, state RAM {c.get('state_bytes')} B")
         con.print(f"recommendation: {_cfg_text(c)}: worst-case RMS {c['rms_worst_c']:.3g} degC "
-                  f"<= target {grid.target_rms:g}")
+                  f"<= target {grid.target_rms:g}{cost}", soft_wrap=True)
+        con.print(f"generate it : pydesign generate {out}/recommended.toml --out <dir>", soft_wrap=True,
+                  markup=False)
     else:
         con.print(f"recommendation: none ({rec.get('why', '')})")
     v = res.verification or {}
