@@ -241,11 +241,10 @@ static inline int32_t pd_row_sat(uint64_t acc, unsigned s, unsigned w, uint32_t 
     if (PD_LIKELY(acc < ((uint64_t)1 << (w + s)))) {
         return (int32_t)((int64_t)(acc >> s) - ((int64_t)1 << (w - 1u)));
     }
-    if (*count != UINT32_MAX) { ++*count; }
-    if ((acc >> 63) != 0u) {
-        return (int32_t)(-(((int64_t)1 << (w - 1u)) - 1) - 1);
-    }
-    return (int32_t)(((int64_t)1 << (w - 1u)) - 1);
+    *count += (*count != UINT32_MAX) ? 1u : 0u;
+    /* the high end 2^(w-1) - 1, or, for a negative sum (bit 63), its
+     * complement -2^(w-1): branch-free (int32_t is two's complement) */
+    return (int32_t)(((int64_t)1 << (w - 1u)) - 1) ^ -(int32_t)(acc >> 63);
 }
 
 /* Finish (B) of a row started at 2^63 + 2^(s-1): sat_w(x + round_shift),
@@ -257,11 +256,8 @@ static inline int32_t pd_row_finish(uint64_t acc, unsigned s, unsigned w, int32_
     if (PD_LIKELY(v < ((uint64_t)1 << w))) {
         return (int32_t)((int64_t)v - ((int64_t)1 << (w - 1u)));
     }
-    if (*count != UINT32_MAX) { ++*count; }
-    if ((v >> 63) != 0u) {
-        return (int32_t)(-(((int64_t)1 << (w - 1u)) - 1) - 1);
-    }
-    return (int32_t)(((int64_t)1 << (w - 1u)) - 1);
+    *count += (*count != UINT32_MAX) ? 1u : 0u;
+    return (int32_t)(((int64_t)1 << (w - 1u)) - 1) ^ -(int32_t)(v >> 63);   /* as pd_row_sat */
 }
 
 #endif /* PD_FIXED_H */

@@ -28,10 +28,10 @@ from pydesign.core import quantize
 CONFIGS = {
     "toy-c32": ("toy.toml", {}),
     "toy-c16": ("toy.toml", {"coef_bits": 16}),
-    "fuser-c32": ("fuser.toml", {}),
+    "fuser-c32": ("fuser.toml", {"coef_bits": 32, "realization": "shift"}),
     "fuser-c16-delta": ("fuser.toml", {"coef_bits": 16, "realization": "delta"}),
     # the verified invariant polytope (pydesign.core.polytope) instead of ellipsoids
-    "fuser-c32-polytope": ("fuser.toml", {"state_bound": "polytope"}),
+    "fuser-c32-polytope": ("fuser.toml", {"coef_bits": 32, "realization": "shift", "state_bound": "polytope"}),
 }
 # Ratio floor for the switched observer with ellipsoid bounds (a regression
 # guard, not the goal: ellipsoids are ~2x wide for a box of inputs).

@@ -253,9 +253,32 @@ def test_size_report_and_cli(folder, tmp_path):
         assert key in out, key
     flash = int(re.search(r"flash      : (\d+) B", out).group(1))
     assert 0 < flash < 4096
+    # issue 12: both paths, the worst case, the stack figures compared, goals
+    for key in ("saturating :", "worst case :", "stack check: static", "goal       : PASS  no soft-float",
+                "goal       : PASS  flash"):
+        assert key in out, key
+    ins = [int(v) for v in re.findall(r"\.\.(\d+) instructions", out)]
+    assert int(re.search(r"worst case : (\d+)", out).group(1)) == max(ins)
     r = subprocess.run([sys.executable, "-m", "pydesign", "target-report", str(folder("fuser16")), "--cpu",
                         "cortex-m7"], capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and "unknown CPU" in r.stderr
+
+
+@needs_emu
+def test_shipped_example_meets_the_m4_goal_on_both_paths(tmp_path):
+    """examples/fuser.toml as shipped: Cortex-M4 instructions per step,
+    worst of the in-range and the saturating path, within 1.3 x 3 x MACs
+    + 30 (issue 12); the saturating trajectory really saturates."""
+    out = tmp_path / "obs"
+    r = subprocess.run([sys.executable, "-m", "pydesign", "generate", str(REPO / "examples" / "fuser.toml"),
+                        "--out", str(out)], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    lines = target.report(out, "cortex-m4", work_dir=tmp_path / "w")
+    text = "\n".join(lines)
+    assert "goal       : PASS  Cortex-M4 instr/step" in text, text
+    doc = check.load_design(out)
+    y0, modes, u, y = target.saturating_trajectory(doc)
+    assert run_fixed(load_quantized(out), y0, modes, u, y).sat_count > len(modes) // 2
 
 
 # ------------------------------------------- fast row form == the contract

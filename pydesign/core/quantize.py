@@ -717,7 +717,8 @@ def _search_formats(W, F, G, X, f_max, f_u0, free_u, fT, ws, wc, scaling, delta,
     # the poles): the few best candidates are ranked by the exact per-mode
     # worst case of the error system instead (errbound.mode_l1).
     ranked = sorted((v[0], k) for k, v in cache.items() if np.isfinite(v[0]))
-    top = list(dict.fromkeys([k for _, k in ranked[:4]] + [(tuple(a), tuple(b)) for a, b in ends]))
+    top = [k for k in dict.fromkeys([k for _, k in ranked[:4]] + [(tuple(a), tuple(b)) for a, b in ends])
+           if cache[k][1] is not None and np.isfinite(cache[k][0])]
     if top:
         exact = {k: _exact_error(cache[k][1], k[0], F, G, lo, hi, fT, est) for k in top}
         k = min(top, key=lambda t: (exact[t], cache[t][0]))

@@ -979,19 +979,22 @@ def cost_trajectory(doc: dict, n_steps: int = 500, seed: int = 1, real=None):
     return y0, modes, u[:n_steps], y[:n_steps]
 
 
-def saturating_trajectory(doc: dict, n_steps: int = 200):
-    """A fixed-point trajectory that drives every row into saturation:
-    inputs and sensor at the int32 extremes, flipping every 3 steps, every
-    mode in turn (the clamping path of each row's finish)."""
+def saturating_trajectory(doc: dict, hold: int = 150):
+    """A fixed-point trajectory that drives rows into saturation (their
+    clamping path): every sign combination of the inputs and the sensor at
+    the int32 extremes, each held ``hold`` steps (the states need time to
+    run into their limits), the modes cycling every 5 steps."""
     M = len(doc["modes"])
     nu = len(doc["inputs"])
-    k = np.arange(n_steps)
     hi, lo = (1 << 31) - 1, -(1 << 31)
-    flip = (k // 3) % 2 == 0
-    y = np.where(flip, hi, lo).astype(np.int64)
-    u = np.where(flip[:, None], lo, hi).repeat(max(nu, 1), axis=1)[:, :nu].astype(np.int64)
-    modes = (k // 5) % M
-    return int(hi), modes, u.reshape(n_steps, nu), y
+    y, u = [], []
+    for combo in range(1 << (nu + 1)):
+        signs = [(combo >> b) & 1 for b in range(nu + 1)]
+        y += [hi if signs[0] else lo] * hold
+        u += [[hi if sg else lo for sg in signs[1:]]] * hold
+    n = len(y)
+    modes = (np.arange(n) // 5) % M
+    return int(hi), modes, np.array(u, dtype=np.int64).reshape(n, nu), np.array(y, dtype=np.int64)
 
 
 # Project goals (issue 3 / 12): checked by target-report and bench_target.
