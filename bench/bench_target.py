@@ -12,7 +12,9 @@ M4 (-O2, soft-float ABI), runs it in the emulator and reports:
               in some mode -- the same number here)
   instr/step  executed instructions of one <prefix>_step call, exact (the
               emulator counts them, libgcc callees included), min..max over
-              300 in-range steps that visit every mode
+              300 in-range steps that visit every mode and (fixed point) the
+              saturating path of target.saturating_trajectory: the max is
+              the worst case the M4 goal is checked on
   cycles      estimate from the published cycle tables (pydesign.verify.target:
               ARM DDI 0484C / 0337I / 0439B), zero wait states, a range
   flash       text + rodata of the observer (with the libgcc helpers it
@@ -58,8 +60,12 @@ def measure(folder: Path, cpu: str, work: Path, extra=(), opt="-O2") -> dict:
     real = None if tb.backend == "fixed" else pil.dtype.type
     y0, modes, u, y = target.cost_trajectory(tb.doc, STEPS, real=real)
     c = pil.step_cost(y0, modes, u, y)
-    return {"min": int(c.insns.min()), "max": int(c.insns.max()), "mean": float(c.insns.mean()),
-            "cmin": int(c.cycles_min.min()), "cmax": int(c.cycles_max.max()), "flash": rep.flash,
+    mx, cmx = int(c.insns.max()), int(c.cycles_max.max())
+    if tb.backend == "fixed":          # the saturating path too: the max is the worst case (issue 12)
+        sc = pil.step_cost(*target.saturating_trajectory(tb.doc))
+        mx, cmx = max(mx, int(sc.insns.max())), max(cmx, int(sc.cycles_max.max()))
+    return {"min": int(c.insns.min()), "max": mx, "mean": float(c.insns.mean()),
+            "cmin": int(c.cycles_min.min()), "cmax": cmx, "flash": rep.flash,
             "flash_linked": rep.flash_linked, "state": rep.state_size, "stack": rep.stack_step,
             "ext": rep.externals, "soft": rep.soft_float}
 

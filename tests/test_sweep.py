@@ -431,6 +431,7 @@ def test_sweep_pick_ships_generate_check_target_report(tmp_path):
     rec = out / "recommended.toml"
     assert rec.is_file() and f"pydesign generate {out}/recommended.toml" in r.stdout
     assert "instructions/step" in r.stdout and "flash" in r.stdout and "state RAM" in r.stdout
+    assert "Error budget" in r.stdout and "dominates" in r.stdout
     doc = json.loads((out / "results.json").read_text())
     pick = doc["recommendation"]["config"]
     sp = _spec.load(rec)[0]

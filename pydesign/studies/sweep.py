@@ -1228,6 +1228,35 @@ def recommend(rows: list, grid: Grid) -> dict:
                   f"speeds meeting the target with this word length: {', '.join(f'{s:g}' for s in sp)}; "
                   f"the lowest worst-case RMS among them is speed {rec['speed']:g}")
     out["cheaper"] = reasons
+    out["error_budget"] = error_budget(rows, rec)
+    return out
+
+
+def error_budget(rows: list, cfg: dict) -> list[str]:
+    """Which error term dominates at the recommended point, per data source:
+    quantization (RMS of fixed - float on the same inputs; on the logs the
+    max), sensor noise (the observer's noise gain x sigma) and the rest,
+    attributed to model mismatch and transients (what the float observer
+    itself gets wrong: sqrt(total^2 - quantization^2 - noise^2))."""
+    mine = [r for r in rows if r["point"] == cfg["point"] and r["adc_bits"] == cfg["adc_bits"]]
+    out = []
+    for r in mine:
+        tot, q, ng = r.get("rms_c"), r.get("ff_rms_c"), r.get("noise_gain")
+        if tot is None or q is None:
+            continue
+        nz = (ng or 0.0) * float(r["noise_c"])
+        rest = math.sqrt(max(0.0, tot ** 2 - q ** 2 - nz ** 2))
+        terms = {"quantization": q, "sensor noise": nz, "model mismatch / transients": rest}
+        dom = max(terms, key=terms.get)
+        out.append(f"Error budget, simulated sets at noise {r['noise_c']:g} degC: RMS {tot:.3g} degC = "
+                   f"quantization {q:.2g} + sensor noise {nz:.2g} + model mismatch / transients {rest:.2g} "
+                   f"(root sum of squares): {dom} dominates.")
+    r = next((r for r in mine if r.get("log_rms_c") is not None), None)
+    if r is not None:
+        tot, q = r["log_rms_c"], r.get("log_ff_max_c") or 0.0
+        dom = "quantization" if q >= 0.5 * tot else "model mismatch and the real sensor (not quantization)"
+        out.append(f"Error budget, the --data logs: RMS {tot:.3g} degC against the reference, of which "
+                   f"quantization is at most {q:.2g} degC (max |fixed - float|): {dom} dominates.")
     return out
 
 
@@ -1501,6 +1530,9 @@ def build_report(res: SweepResult) -> str:
             rep.text("Cheaper: " + line + ".")
     else:
         rep.text(rec.get("why", "no recommendation"), cls="bad")
+    if cfg:
+        for line in error_budget(rows, cfg):
+            rep.text(line)
     v = res.verification
     if v:
         if v.get("skipped"):
@@ -1611,9 +1643,11 @@ def build_report(res: SweepResult) -> str:
         front = pareto(cert, lambda c: c["coef_bits"] + c["state_bits"] / 1000.0, lambda c: c["rms_worst_c"])
         ax.step([c["coef_bits"] for c in front], [c["rms_worst_c"] for c in front], "k-", where="post",
                 lw=1.5, label="Pareto front")
-        for c in front:
-            ax.annotate(f"{c['realization'][0]} s{c['speed']:g} x{c['state_bits']}", (c["coef_bits"], c["rms_worst_c"]),
-                        fontsize=7, xytext=(3, 3), textcoords="offset points")
+        for t, c in enumerate(front):      # readable: full words, alternating above / below the step
+            ax.annotate(f"{c['realization']}, speed {c['speed']:g}, {c['state_bits']}-bit states",
+                        (c["coef_bits"], c["rms_worst_c"]), fontsize=8, xytext=(4, 8 if t % 2 == 0 else -12),
+                        textcoords="offset points",
+                        bbox=dict(boxstyle="round,pad=0.15", fc="white", ec="none", alpha=0.8))
     ax.axhline(g.target_rms, color="r", ls="--", lw=1, label="target")
     if cfg:
         ax.plot(cfg["coef_bits"], cfg["rms_worst_c"], "r*", ms=14, label="recommendation")
@@ -1623,7 +1657,7 @@ def build_report(res: SweepResult) -> str:
     ax.legend(fontsize=8)
     ax.grid(True, which="both", alpha=0.3)
     rep.figure(fig, "Certified, saturation-free configurations (worst case over the noise levels); "
-                    "front labels: realization, speed, state bits")
+                    "front labels: realization, observer speed, state word length")
     if any(c.get("instr_per_step") for c in cert):
         fig, ax = plt.subplots(figsize=(7.5, 4.0))
         cc = [c for c in cert if c.get("instr_per_step")]
@@ -1646,21 +1680,25 @@ def build_report(res: SweepResult) -> str:
             break
     if low is None:
         low = min(g.coef_bits)
-    grp = res.groups.get(nom["speed"])
+    pm_speed, pm_sb = nom["speed"], nom["state_bits"]
+    if cfg:            # drawn at the recommended point (issue 12)
+        low, pm_speed, pm_sb = cfg["coef_bits"], cfg["speed"], cfg["state_bits"]
+    grp = res.groups.get(pm_speed)
     if grp is not None and grp.ok:
         Ts = mdl.Ts
         panels = []
         bnd = grp.design.region.boundary_points(400)
         zb = grp.design.z_region.boundary_points(400)
         for real in g.realizations:
-            pt = next((p for p in res.points if p["speed"] == nom["speed"] and p["realization"] == real
-                       and p["coef_bits"] == low and p["state_bits"] == nom["state_bits"] and "poles_hat" in p), None)
+            pt = next((p for p in res.points if p["speed"] == pm_speed and p["realization"] == real
+                       and p["coef_bits"] == low and p["state_bits"] == pm_sb and "poles_hat" in p), None)
             if pt is None:
                 continue
             zf = np.array([complex(*z) for mode in pt["poles_float"] for z in mode])
             zh = np.array([complex(*z) for mode in pt["poles_hat"] for z in mode])
             with np.errstate(divide="ignore", invalid="ignore"):
-                panels.append((f"{real}, {low}-bit coefficients ({pt['status']})",
+                mark = " - recommended" if cfg and real == cfg["realization"] else ""
+                panels.append((f"{real}, {low}-bit coefficients, speed {pm_speed:g} ({pt['status']}){mark}",
                                [("configured s-region", bnd), ("z-region used, mapped log(z)/Ts", np.log(zb) / Ts)],
                                [("float poles", np.log(zf.astype(complex)) / Ts, "o"),
                                 ("quantized poles", np.log(zh.astype(complex)) / Ts, "x")]))
@@ -1804,14 +1842,15 @@ def trace_picks(res: SweepResult) -> tuple:
     """Speeds and word lengths of the three traces (paper Figs 12-14): the
     fastest feasible speed (high gain), the slowest (low gain) and the one
     with the lowest RMS (balanced) at the nominal condition, all with the
-    grid's largest word lengths (so the gain alone differs) and the
-    recommended (else delta) realization."""
+    recommended word lengths and realization (else the grid's largest and
+    delta), so the gain alone differs."""
     g = res.grid
     nom = _nominal(res)
     feas = [s for s in g.speeds if res.groups[s].ok]
     rec = (res.recommendation or {}).get("config") or {}
     real = rec.get("realization", "delta" if "delta" in g.realizations else g.realizations[0])
-    cb, sb = max(g.coef_bits), max(g.state_bits)
+    # the recommended word lengths (issue 12), else the grid's largest
+    cb, sb = rec.get("coef_bits", max(g.coef_bits)), rec.get("state_bits", max(g.state_bits))
     rms = {}
     for s in feas:
         rs = _rows(res, speed=s, realization=real, coef_bits=cb, state_bits=sb, adc_bits=nom["adc_bits"],
@@ -1946,6 +1985,8 @@ def cli_sweep(args) -> int:
                   f"<= target {grid.target_rms:g}{cost}", soft_wrap=True)
         con.print(f"generate it : pydesign generate {out}/recommended.toml --out <dir>", soft_wrap=True,
                   markup=False)
+        for line in rec.get("error_budget", []):
+            con.print(line, soft_wrap=True, markup=False)
     else:
         con.print(f"recommendation: none ({rec.get('why', '')})")
     v = res.verification or {}
