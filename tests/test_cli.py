@@ -75,7 +75,10 @@ def test_generate_errors(tmp_path, case):
 
 def test_uncertified_refused_then_allowed(tmp_path):
     cfg = tmp_path / "in.toml"
-    cfg.write_text(FUSER.replace("coef_bits = 32", "coef_bits = 8"))
+    # 8-bit coefficients in the shift form: not certified (the delta form is, since issue 12)
+    text = FUSER.replace("coef_bits = 16", "coef_bits = 8").replace('realization = "delta"', 'realization = "shift"')
+    assert text != FUSER
+    cfg.write_text(text)
     out = tmp_path / "out"
     r = run("generate", cfg, "--out", out)
     assert_one_line_error(r, "certif")
