@@ -243,7 +243,7 @@ static inline int32_t pd_row_sat(uint64_t acc, unsigned s, unsigned w, uint32_t 
     }
     *count += (*count != UINT32_MAX) ? 1u : 0u;
     /* the high end 2^(w-1) - 1, or, for a negative sum (bit 63), its
-     * complement -2^(w-1): branch-free (int32_t is two's complement) */
+     * complement -2^(w-1), without a branch (int32_t is two's complement) */
     return (int32_t)(((int64_t)1 << (w - 1u)) - 1) ^ -(int32_t)(acc >> 63);
 }
 

@@ -178,12 +178,15 @@ def test_batch_engine_is_bit_exact_with_the_reference_model(group):
     w, y0 = sweep.int_inputs(qs[0], tr)
     rng = np.random.default_rng(3)
     wx, y0x = _extreme_trajectory(qs[0], tr.K, rng)
-    w = np.concatenate([w, wx[None]])
+    # the quantizer chooses each point's heater format: inputs per point (P, B, K, nw)
+    W = np.stack([np.concatenate([sweep.int_inputs(q, tr)[0], wx[None]]) for q in qs])
+    assert len({tuple(q.f_u) for q in qs}) > 1
     y0 = np.append(y0, y0x)
     modes = np.concatenate([tr.modes, rng.integers(0, 5, size=(1, tr.K))])
-    run = sweep.simulate_batch(qs, modes, w, y0, block=97)       # odd block: block edges covered
+    run = sweep.simulate_batch(qs, modes, W, y0, block=97)       # odd block: block edges covered
     m = qs[0].n_heaters
     for p, q in enumerate(qs):
+        w = W[p]
         for b in range(len(y0)):
             ref = reference.run_fixed(q, int(y0[b]), modes[b], np.concatenate([w[b, :, :m], w[b, :, -1:]], 1),
                                       w[b, :, m])

@@ -536,7 +536,8 @@ def simulate_batch(qs, modes: np.ndarray, w: np.ndarray, y0: np.ndarray, F=None,
     over time steps only.
 
     modes (B, K) valid mode ids;  w (B, K, m + 2) int64 operand inputs
-    ``[u, y, a]`` (:func:`int_inputs`);  y0 (B,) int64 first reading.
+    ``[u, y, a]`` (:func:`int_inputs`), or (P, B, K, m + 2) when the points'
+    heater formats differ;  y0 (B,) int64 first reading.
     F (M, n, n), G (M, n, m + 2), w_phys (B, K, m + 2), y0_phys (B,):
     optional unquantized float reference (physical inputs).
 
@@ -548,11 +549,14 @@ def simulate_batch(qs, modes: np.ndarray, w: np.ndarray, y0: np.ndarray, F=None,
     P = len(qs)
     B, K = modes.shape
     n, M = q0.n_states, q0.n_modes
+    per_point = w.ndim == 4
     for q in qs:
-        if (q.n_states, q.n_modes, q.f_T, tuple(q.f_u), q.ambient_runtime, q.ambient_const,
-                q.estimate_index) != (n, M, q0.f_T, tuple(q0.f_u), q0.ambient_runtime, q0.ambient_const,
+        fu, fu0 = (() if per_point else tuple(q.f_u)), (() if per_point else tuple(q0.f_u))
+        if (q.n_states, q.n_modes, q.f_T, fu, q.ambient_runtime, q.ambient_const,
+                q.estimate_index) != (n, M, q0.f_T, fu0, q0.ambient_runtime, q0.ambient_const,
                                       q0.estimate_index):
             raise ValueError("simulate_batch: points must share the model and input formats")
+    W4 = w if per_point else w[None]                                   # (P or 1, B, K, nw)
     if modes.size and (modes.min() < 0 or modes.max() >= M):
         raise ValueError("simulate_batch: invalid mode ids")
     coef = np.stack([q.coef for q in qs]).astype(np.int64)              # (P, M, n, nv)
@@ -569,9 +573,9 @@ def simulate_batch(qs, modes: np.ndarray, w: np.ndarray, y0: np.ndarray, F=None,
     Wq = np.stack([np.ldexp(q.coef.astype(float), (q.fv[None, None, :] - q.f_x[None, :, None]
                                                     - q.shift[:, :, None]).astype(np.int64)) for q in qs])
     Wqx, Wqu = Wq[..., :n], Wq[..., n:]
-    fv_in = q0.fv[n:]
-    wq = np.ldexp(w.astype(float), -fv_in.astype(np.int64))            # (B, K, nw) exact
-    nw = w.shape[2]
+    fv_in = np.stack([q.fv[n:] for q in qs]) if per_point else q0.fv[n:][None]   # (P or 1, nw)
+    wq = np.ldexp(W4.astype(float), -fv_in[:, None, None, :].astype(np.int64))    # exact
+    nw = W4.shape[3]
     e = q0.estimate_index
     fe = np.array([int(q.f_x[e]) for q in qs], dtype=np.int64)
     dd = fe - q0.f_T
@@ -611,11 +615,11 @@ def simulate_batch(qs, modes: np.ndarray, w: np.ndarray, y0: np.ndarray, F=None,
         tp = lambda a: np.ascontiguousarray(a.transpose(1, 0, 2)[mb].transpose(0, 2, 1, 3))  # noqa: E731
         Ub = tp(bias)                                                   # (Kb, P, B, n)
         Uq = np.zeros(Ub.shape)
-        wk = w[:, k0:k1].transpose(1, 0, 2)                             # (Kb, B, nw)
-        wqk = wq[:, k0:k1].transpose(1, 0, 2)
+        wk = W4[:, :, k0:k1].transpose(2, 0, 1, 3)                      # (Kb, P or 1, B, nw)
+        wqk = wq[:, :, k0:k1].transpose(2, 0, 1, 3)
         for j in range(nw):
-            Ub += tp(Cu[..., j]) * wk[:, None, :, None, j]
-            Uq += tp(Wqu[..., j]) * wqk[:, None, :, None, j]
+            Ub += tp(Cu[..., j]) * wk[..., j, None]
+            Uq += tp(Wqu[..., j]) * wqk[..., j, None]
         Sb = tp(shift)
         ABb = tp(accb)
         Aq = np.ascontiguousarray(Wqx.transpose(1, 0, 2, 3)[mb].transpose(0, 2, 1, 3, 4))
@@ -794,6 +798,8 @@ def run_chunk(spec_text: str, spec_name: str, group: Group, points: list, traj: 
 
     def run_on(tr):
         w, y0 = int_inputs(qs[0], tr)
+        if any(tuple(q.f_u) != tuple(qs[0].f_u) for q in qs):   # per-point heater formats (quantize chooses them)
+            w = np.stack([int_inputs(q, tr)[0] for q in qs])
         wphys = np.concatenate([tr.u, tr.y[..., None], tr.ambient[..., None]], axis=2)
         run = simulate_batch(qs, tr.modes, w, y0, F=qs[0].F, G=qs[0].G, w_phys=wphys, y0_phys=tr.y[:, 0])
         valid = np.arange(tr.K)[None, :] < tr.length[:, None]           # (B, K)
