@@ -126,7 +126,7 @@ def main() -> int:
     model = res[16].model
     print(f"fuser example {Path(args.config).name}: {model.n_states} states, {model.n_modes} modes, "
           f"{model.n_inputs} heater + sensor + ambient inputs; delta realization, 32-bit states; "
-          f"arm-none-eabi-gcc -O2, {STEPS} in-range steps per figure\n")
+          f"arm-none-eabi-gcc -O2, {STEPS} in-range steps + the saturating path per figure\n")
 
     head = ["coef bits", "MACs (per mode)", "CPU", "instr/step", "est. cycles", "flash B (linked)", "state B",
             "stack B", "M4 goal <= 1.3*3*MACs+30", "externals"]
