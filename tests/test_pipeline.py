@@ -140,7 +140,7 @@ def test_fixed_vs_float_bound_random_inputs(fuser):
 
 
 def test_exact_certificate_fails_for_too_coarse_quantization():
-    r = pipeline.build(FUSER, coef_bits=8)
+    r = pipeline.build(FUSER, coef_bits=8, realization="shift")      # (8-bit delta certifies)
     c = r.certificate
     assert not c.certified and c.reasons
     assert not all(m.passed for m in c.modes)

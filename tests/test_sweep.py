@@ -54,9 +54,10 @@ def group():
 
 
 # --------------------------------------------------------------- end to end
-def test_small_grid_end_to_end_writes_the_three_files(swept):
+def test_small_grid_end_to_end_writes_the_output_files(swept):
     out, doc, stdout = swept
-    assert sorted(p.name for p in out.iterdir()) == ["report.html", "results.csv", "results.json"]
+    assert sorted(p.name for p in out.iterdir()) == ["recommended.toml", "report.html", "results.csv",
+                                                     "results.json"]
     with open(out / "results.csv", newline="") as fh:
         rows = list(csv.reader(fh))
     assert tuple(rows[0]) == sweep.FIELDS
@@ -73,6 +74,7 @@ def test_small_grid_end_to_end_writes_the_three_files(swept):
             assert r[k] is not None, k
         assert r["overflow_count"] == 0 and r["sat_count"] == 0 and r["rho_hat"] < 1
         assert r["ff_max_c"] <= r["error_bound_c"]          # measured within the certified bound
+        assert r["adversarial_c"] <= r["error_bound_c"]     # the adversarial search too (issue 12)
     assert all(r["overflow_count"] == 0 for r in doc["rows"] if r["overflow_count"] is not None)
     html = (out / "report.html").read_text()
     assert html.count('src="data:image/png;base64,') >= 6 and "http://" not in html.replace(
