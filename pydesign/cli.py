@@ -69,6 +69,8 @@ def _fp_overrides(args) -> dict:
         out["coef_bits"] = args.coef_bits
     if getattr(args, "state_bits", None):
         out["state_bits"] = args.state_bits
+    if getattr(args, "realization", None):
+        out["realization"] = args.realization
     return out
 
 
@@ -235,6 +237,8 @@ def make_parser() -> argparse.ArgumentParser:
                    help="coefficient word length [bits] (overrides [fixed_point] coef_bits)")
     g.add_argument("--state-bits", type=_int_in(8, 32), metavar="8..32",
                    help="state word length [bits] (overrides [fixed_point] state_bits)")
+    g.add_argument("--realization", choices=("shift", "delta"),
+                   help="override [fixed_point] realization (the design hash covers it)")
     g.add_argument("--backend", choices=("fixed", "float32"), default="fixed",
                    help="fixed: integer C99 (certified); float32: float C99 for MCUs with an FPU")
     g.set_defaults(fn=cmd_generate)

@@ -54,9 +54,10 @@ def group():
 
 
 # --------------------------------------------------------------- end to end
-def test_small_grid_end_to_end_writes_the_three_files(swept):
+def test_small_grid_end_to_end_writes_the_output_files(swept):
     out, doc, stdout = swept
-    assert sorted(p.name for p in out.iterdir()) == ["report.html", "results.csv", "results.json"]
+    assert sorted(p.name for p in out.iterdir()) == ["recommended.toml", "report.html", "results.csv",
+                                                     "results.json"]
     with open(out / "results.csv", newline="") as fh:
         rows = list(csv.reader(fh))
     assert tuple(rows[0]) == sweep.FIELDS
@@ -73,6 +74,7 @@ def test_small_grid_end_to_end_writes_the_three_files(swept):
             assert r[k] is not None, k
         assert r["overflow_count"] == 0 and r["sat_count"] == 0 and r["rho_hat"] < 1
         assert r["ff_max_c"] <= r["error_bound_c"]          # measured within the certified bound
+        assert r["adversarial_c"] <= r["error_bound_c"]     # the adversarial search too (issue 12)
     assert all(r["overflow_count"] == 0 for r in doc["rows"] if r["overflow_count"] is not None)
     html = (out / "report.html").read_text()
     assert html.count('src="data:image/png;base64,') >= 6 and "http://" not in html.replace(
@@ -178,12 +180,15 @@ def test_batch_engine_is_bit_exact_with_the_reference_model(group):
     w, y0 = sweep.int_inputs(qs[0], tr)
     rng = np.random.default_rng(3)
     wx, y0x = _extreme_trajectory(qs[0], tr.K, rng)
-    w = np.concatenate([w, wx[None]])
+    # the quantizer chooses each point's heater format: inputs per point (P, B, K, nw)
+    W = np.stack([np.concatenate([sweep.int_inputs(q, tr)[0], wx[None]]) for q in qs])
+    assert len({tuple(q.f_u) for q in qs}) > 1
     y0 = np.append(y0, y0x)
     modes = np.concatenate([tr.modes, rng.integers(0, 5, size=(1, tr.K))])
-    run = sweep.simulate_batch(qs, modes, w, y0, block=97)       # odd block: block edges covered
+    run = sweep.simulate_batch(qs, modes, W, y0, block=97)       # odd block: block edges covered
     m = qs[0].n_heaters
     for p, q in enumerate(qs):
+        w = W[p]
         for b in range(len(y0)):
             ref = reference.run_fixed(q, int(y0[b]), modes[b], np.concatenate([w[b, :, :m], w[b, :, -1:]], 1),
                                       w[b, :, m])
@@ -410,3 +415,49 @@ def test_sweep_cpu_bad_choice_is_exit_2(tmp_path, cpu, needle):
     assert r.returncode == 2 and needle in r.stderr and r.stderr.count("\n") == 1, r.stderr
     assert not (tmp_path / "o").exists()
     assert target.get_cpu("m0+").name == "cortex-m0plus"
+
+
+def test_sweep_pick_ships_generate_check_target_report(tmp_path):
+    """Issue 12: ``sweep --cpu`` writes ``recommended.toml``, a design file
+    ``generate`` accepts as is (region scaled by the pick's speed, its word
+    lengths and realization); it prints the generate command and the pick's
+    instructions, cycles, flash and RAM; the generated folder passes
+    ``check`` and ``target-report`` shows the worst case over both paths
+    within the M4 goal; the report renders in headless Chromium."""
+    from pydesign.verify import target
+
+    _require(target.toolchain_missing() or target.emulator_missing())
+    out = tmp_path / "sw"
+    r = run_cli("sweep", FUSER, "--out", out, "--no-progress", "--no-verify", "--cpu", "m4",
+                "--coef-bits", "16", "--state-bits", "32", "--speeds", "1", "--realizations", "delta",
+                "--noise", "0.1", "--adc-bits", "0", "--datasets", "1", "--steps", "1000",
+                "--target-rms", "5", "--workers", "1")
+    assert r.returncode == 0, r.stderr[-3000:]
+    rec = out / "recommended.toml"
+    assert rec.is_file() and f"pydesign generate {out}/recommended.toml" in r.stdout
+    assert "instructions/step" in r.stdout and "flash" in r.stdout and "state RAM" in r.stdout
+    assert "Error budget" in r.stdout and "dominates" in r.stdout
+    doc = json.loads((out / "results.json").read_text())
+    pick = doc["recommendation"]["config"]
+    sp = _spec.load(rec)[0]
+    base = _spec.load(FUSER)[0]
+    assert sp.fixed_point.realization == pick["realization"] and sp.fixed_point.coef_bits == pick["coef_bits"]
+    assert sp.region.c == pytest.approx(base.region.c * pick["speed"])
+    assert sp.thermal == base.thermal and sp.modes == base.modes
+    obs = tmp_path / "obs"
+    g = run_cli("generate", rec, "--out", obs)
+    assert g.returncode == 0, g.stderr[-2000:]
+    c = run_cli("check", obs, "--steps", "2000")
+    assert c.returncode == 0 and "PASS" in c.stdout, c.stdout[-2000:]
+    t = run_cli("target-report", obs, "--cpu", "cortex-m4")
+    assert t.returncode == 0, t.stderr[-2000:]
+    assert "saturating :" in t.stdout and "worst case :" in t.stdout
+    worst = int(t.stdout.split("worst case :")[1].split()[0])
+    assert worst == pick["instr_max"]                       # the sweep ranked by the same figure
+    assert "PASS  Cortex-M4 instr/step" in t.stdout, t.stdout
+    if _chromium():
+        dom = subprocess.run([_chromium(), "--headless", "--no-sandbox", "--disable-gpu",
+                              f"--user-data-dir={tmp_path / 'profile'}", "--dump-dom",
+                              (out / "report.html").resolve().as_uri()],
+                             capture_output=True, text=True, timeout=180).stdout
+        assert "Recommendation" in dom

@@ -80,7 +80,8 @@ FIELDS = (
     "rms_c", "max_c", "rms_worst_set_c", "settle_mean_s", "settle_max_s", "unsettled", "switches",
     "ff_rms_c", "ff_max_c", "roundoff_pred_c", "roundoff_pred_worst_mode_c", "roundoff_meas_c",
     "roundoff_ratio", "dither", "noise_gain", "log_rms_c", "log_max_c", "log_ff_max_c",
-    "code_bytes", "instr_per_step",
+    "code_bytes", "instr_per_step", "instr_max", "cycles_max", "flash_linked", "state_bytes",
+    "adversarial_c",
 )
 
 
@@ -535,7 +536,8 @@ def simulate_batch(qs, modes: np.ndarray, w: np.ndarray, y0: np.ndarray, F=None,
     over time steps only.
 
     modes (B, K) valid mode ids;  w (B, K, m + 2) int64 operand inputs
-    ``[u, y, a]`` (:func:`int_inputs`);  y0 (B,) int64 first reading.
+    ``[u, y, a]`` (:func:`int_inputs`), or (P, B, K, m + 2) when the points'
+    heater formats differ;  y0 (B,) int64 first reading.
     F (M, n, n), G (M, n, m + 2), w_phys (B, K, m + 2), y0_phys (B,):
     optional unquantized float reference (physical inputs).
 
@@ -547,11 +549,14 @@ def simulate_batch(qs, modes: np.ndarray, w: np.ndarray, y0: np.ndarray, F=None,
     P = len(qs)
     B, K = modes.shape
     n, M = q0.n_states, q0.n_modes
+    per_point = w.ndim == 4
     for q in qs:
-        if (q.n_states, q.n_modes, q.f_T, tuple(q.f_u), q.ambient_runtime, q.ambient_const,
-                q.estimate_index) != (n, M, q0.f_T, tuple(q0.f_u), q0.ambient_runtime, q0.ambient_const,
+        fu, fu0 = (() if per_point else tuple(q.f_u)), (() if per_point else tuple(q0.f_u))
+        if (q.n_states, q.n_modes, q.f_T, fu, q.ambient_runtime, q.ambient_const,
+                q.estimate_index) != (n, M, q0.f_T, fu0, q0.ambient_runtime, q0.ambient_const,
                                       q0.estimate_index):
             raise ValueError("simulate_batch: points must share the model and input formats")
+    W4 = w if per_point else w[None]                                   # (P or 1, B, K, nw)
     if modes.size and (modes.min() < 0 or modes.max() >= M):
         raise ValueError("simulate_batch: invalid mode ids")
     coef = np.stack([q.coef for q in qs]).astype(np.int64)              # (P, M, n, nv)
@@ -568,9 +573,9 @@ def simulate_batch(qs, modes: np.ndarray, w: np.ndarray, y0: np.ndarray, F=None,
     Wq = np.stack([np.ldexp(q.coef.astype(float), (q.fv[None, None, :] - q.f_x[None, :, None]
                                                     - q.shift[:, :, None]).astype(np.int64)) for q in qs])
     Wqx, Wqu = Wq[..., :n], Wq[..., n:]
-    fv_in = q0.fv[n:]
-    wq = np.ldexp(w.astype(float), -fv_in.astype(np.int64))            # (B, K, nw) exact
-    nw = w.shape[2]
+    fv_in = np.stack([q.fv[n:] for q in qs]) if per_point else q0.fv[n:][None]   # (P or 1, nw)
+    wq = np.ldexp(W4.astype(float), -fv_in[:, None, None, :].astype(np.int64))    # exact
+    nw = W4.shape[3]
     e = q0.estimate_index
     fe = np.array([int(q.f_x[e]) for q in qs], dtype=np.int64)
     dd = fe - q0.f_T
@@ -610,11 +615,11 @@ def simulate_batch(qs, modes: np.ndarray, w: np.ndarray, y0: np.ndarray, F=None,
         tp = lambda a: np.ascontiguousarray(a.transpose(1, 0, 2)[mb].transpose(0, 2, 1, 3))  # noqa: E731
         Ub = tp(bias)                                                   # (Kb, P, B, n)
         Uq = np.zeros(Ub.shape)
-        wk = w[:, k0:k1].transpose(1, 0, 2)                             # (Kb, B, nw)
-        wqk = wq[:, k0:k1].transpose(1, 0, 2)
+        wk = W4[:, :, k0:k1].transpose(2, 0, 1, 3)                      # (Kb, P or 1, B, nw)
+        wqk = wq[:, :, k0:k1].transpose(2, 0, 1, 3)
         for j in range(nw):
-            Ub += tp(Cu[..., j]) * wk[:, None, :, None, j]
-            Uq += tp(Wqu[..., j]) * wqk[:, None, :, None, j]
+            Ub += tp(Cu[..., j]) * wk[..., j, None]
+            Uq += tp(Wqu[..., j]) * wqk[..., j, None]
         Sb = tp(shift)
         ABb = tp(accb)
         Aq = np.ascontiguousarray(Wqx.transpose(1, 0, 2, 3)[mb].transpose(0, 2, 1, 3, 4))
@@ -793,6 +798,8 @@ def run_chunk(spec_text: str, spec_name: str, group: Group, points: list, traj: 
 
     def run_on(tr):
         w, y0 = int_inputs(qs[0], tr)
+        if any(tuple(q.f_u) != tuple(qs[0].f_u) for q in qs):   # per-point heater formats (quantize chooses them)
+            w = np.stack([int_inputs(q, tr)[0] for q in qs])
         wphys = np.concatenate([tr.u, tr.y[..., None], tr.ambient[..., None]], axis=2)
         run = simulate_batch(qs, tr.modes, w, y0, F=qs[0].F, G=qs[0].G, w_phys=wphys, y0_phys=tr.y[:, 0])
         valid = np.arange(tr.K)[None, :] < tr.length[:, None]           # (B, K)
@@ -858,7 +865,8 @@ def run_chunk(spec_text: str, spec_name: str, group: Group, points: list, traj: 
                         "rho_design": des.rho, "rho_hat": cert.rho_hat, "spectral_radius": sr,
                         "pole_disp_max": disp, "poles_in_region": inreg,
                         "gain_max": float(np.max(np.abs(des.L))), "shift_mean": shift_mean,
-                        "error_bound_c": cert.estimate_error_bound})
+                        "error_bound_c": cert.estimate_error_bound,
+                        "adversarial_c": _finite_or_none(cert.adversarial_error)})
             row.update(lg)
             if bs.size:
                 vm = valid[bs]
@@ -949,8 +957,13 @@ def _target_costs(ok, rows, cpu: str) -> None:
             doc = tb.doc
             y0, modes, u, y = random_trajectories(doc, 500, seed=1)[0]
             modes = np.where(modes < len(doc["modes"]), modes, 0)   # valid modes only
-            cost = target.PilObserver(tb).step_cost(y0, modes, u, y).summary()
-            by_point[pid] = {"code_bytes": int(size.flash), "instr_per_step": float(cost["mean"])}
+            pil = target.PilObserver(tb)
+            cost = pil.step_cost(y0, modes, u, y).summary()
+            sat = pil.step_cost(*target.saturating_trajectory(doc)).summary()
+            by_point[pid] = {"code_bytes": int(size.flash), "instr_per_step": float(cost["mean"]),
+                             "instr_max": int(max(cost["max"], sat["max"])),
+                             "cycles_max": int(max(cost["cycles_max"], sat["cycles_max"])),
+                             "flash_linked": int(size.flash_linked), "state_bytes": size.state_size}
     for row in rows:
         c = by_point.get(row["point"])
         if c:
@@ -1156,17 +1169,20 @@ def configs(rows: list) -> list[dict]:
                     "sat_count": sum(r["sat_count"] or 0 for r in rs),
                     "overflow_count": sum(r["overflow_count"] or 0 for r in rs),
                     "instr_per_step": rs[0].get("instr_per_step"),
+                    **{k: rs[0].get(k) for k in ("instr_max", "cycles_max", "flash_linked", "state_bytes",
+                                                   "error_bound_c", "adversarial_c")},
                     "point": rs[0]["point"]})
     return out
 
 
 def cost_key(c: dict) -> tuple:
-    """Cheapest first: instructions per step (when measured), then
-    coefficient bits (flash, multiply width), state bits (RAM, arithmetic
+    """Cheapest first: worst-case instructions per step (in-range and
+    saturating paths, when measured on a CPU), flash, then coefficient bits (flash, multiply width), state bits (RAM, arithmetic
     width), ADC bits (hardware), shift before delta (one add per row less)."""
-    ins = c.get("instr_per_step")
+    ins = c.get("instr_max") if c.get("instr_max") is not None else c.get("instr_per_step")
     adc = c["adc_bits"] if c["adc_bits"] else 64  # "no ADC" = ideal, the most expensive
-    return (ins if ins is not None else math.inf, c["coef_bits"], c["state_bits"], adc,
+    fl = c.get("flash_linked")
+    return (ins if ins is not None else math.inf, fl if fl is not None else 0, c["coef_bits"], c["state_bits"], adc,
             c["realization"] == "delta")
 
 
@@ -1218,6 +1234,35 @@ def recommend(rows: list, grid: Grid) -> dict:
                   f"speeds meeting the target with this word length: {', '.join(f'{s:g}' for s in sp)}; "
                   f"the lowest worst-case RMS among them is speed {rec['speed']:g}")
     out["cheaper"] = reasons
+    out["error_budget"] = error_budget(rows, rec)
+    return out
+
+
+def error_budget(rows: list, cfg: dict) -> list[str]:
+    """Which error term dominates at the recommended point, per data source:
+    quantization (RMS of fixed - float on the same inputs; on the logs the
+    max), sensor noise (the observer's noise gain x sigma) and the rest,
+    attributed to model mismatch and transients (what the float observer
+    itself gets wrong: sqrt(total^2 - quantization^2 - noise^2))."""
+    mine = [r for r in rows if r["point"] == cfg["point"] and r["adc_bits"] == cfg["adc_bits"]]
+    out = []
+    for r in mine:
+        tot, q, ng = r.get("rms_c"), r.get("ff_rms_c"), r.get("noise_gain")
+        if tot is None or q is None:
+            continue
+        nz = (ng or 0.0) * float(r["noise_c"])
+        rest = math.sqrt(max(0.0, tot ** 2 - q ** 2 - nz ** 2))
+        terms = {"quantization": q, "sensor noise": nz, "model mismatch / transients": rest}
+        dom = max(terms, key=terms.get)
+        out.append(f"Error budget, simulated sets at noise {r['noise_c']:g} degC: RMS {tot:.3g} degC = "
+                   f"quantization {q:.2g} + sensor noise {nz:.2g} + model mismatch / transients {rest:.2g} "
+                   f"(root sum of squares): {dom} dominates.")
+    r = next((r for r in mine if r.get("log_rms_c") is not None), None)
+    if r is not None:
+        tot, q = r["log_rms_c"], r.get("log_ff_max_c") or 0.0
+        dom = "quantization" if q >= 0.5 * tot else "model mismatch and the real sensor (not quantization)"
+        out.append(f"Error budget, the --data logs: RMS {tot:.3g} degC against the reference, of which "
+                   f"quantization is at most {q:.2g} degC (max |fixed - float|): {dom} dominates.")
     return out
 
 
@@ -1306,16 +1351,79 @@ def verify_recommendation(res: SweepResult, seed_offset: int = 1000, tries: int 
 
 
 # =============================================================== outputs
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        return repr(v)
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    raise DesignError(f"cannot write {v!r} to TOML")
+
+
+def _toml_table(name: str, d: dict) -> list[str]:
+    """``[name]`` with scalar keys, then ``[[name.key]]`` for lists of
+    tables (an intersection's parts)."""
+    out = [f"[{name}]"] + [f"{k} = {_toml_value(v)}" for k, v in d.items() if not isinstance(v, list)]
+    for k, v in d.items():
+        if isinstance(v, list):
+            for part in v:
+                out += ["", f"[[{name}.{k}]]"] + [f"{pk} = {_toml_value(pv)}" for pk, pv in part.items()]
+    return out
+
+
+def recommended_toml(spec_text: str, spec_name: str, config: dict) -> str:
+    """The design file of a sweep's pick: the swept file with its
+    ``[region]`` scaled by the pick's speed and its ``[fixed_point]``
+    word lengths and realization replaced (every other line kept); the
+    result is re-parsed and checked to hold exactly those values, so
+    ``pydesign generate`` accepts it as is."""
+    from ..core import spec as _spec
+
+    spec = _spec.parse(spec_text, spec_name)
+    region = scale_region(spec.region.model_dump(), float(config["speed"]))
+    fp = spec.fixed_point.model_dump()
+    fp.update(realization=config["realization"], coef_bits=int(config["coef_bits"]),
+              state_bits=int(config["state_bits"]))
+    keep, skip = [], False
+    for line in spec_text.splitlines():
+        t = line.strip()
+        if t.startswith("["):
+            head = t.strip("[]").split("]")[0].strip()
+            skip = head in ("region", "fixed_point") or head.startswith(("region.", "fixed_point."))
+        if not skip:
+            keep.append(line)
+    while keep and not keep[-1].strip():
+        keep.pop()
+    adc = f", {config['adc_bits']}-bit ADC" if config.get("adc_bits") else ""
+    text = "\n".join(keep + [
+        "", f"# pydesign sweep pick: speed {config['speed']:g} (region scaled), {config['realization']}, "
+        f"{config['coef_bits']}-bit coefficients, {config['state_bits']}-bit states{adc}",
+        *_toml_table("region", region), "", *_toml_table("fixed_point", fp)]) + "\n"
+    got = _spec.parse(text, "recommended.toml")
+    if got.region.model_dump() != region or got.fixed_point.model_dump() != fp:
+        raise DesignError(f"{spec_name}: could not write the recommended design file "
+                          "(region or fixed_point not at top level)")
+    return text
+
+
 def write_outputs(res: SweepResult, out_dir) -> Path:
-    """Write ``report.html``, ``results.csv`` and ``results.json`` into
-    ``out_dir`` atomically (all or nothing)."""
+    """Write ``report.html``, ``results.csv``, ``results.json`` and, when
+    there is a recommendation, ``recommended.toml`` (:func:`recommended_toml`)
+    into ``out_dir`` atomically (all or nothing)."""
     from ..atomic import atomic_dir
 
     out = Path(out_dir).absolute()
     if out.exists() and (not out.is_dir() or (any(out.iterdir()) and not (out / "results.json").is_file())):
         raise DesignError(f"{out} exists and is not a sweep output folder; refusing to replace it")
     html_text = build_report(res)               # every failure happens before any disk write
+    rec = (res.recommendation or {}).get("config")
+    rec_text = recommended_toml(res.spec_text, res.spec_name, rec) if rec else None
     with atomic_dir(out) as tmp:
+        if rec_text is not None:
+            (tmp / "recommended.toml").write_text(rec_text, encoding="utf-8")
         mask = os.umask(0)
         os.umask(mask)
         os.chmod(tmp, 0o777 & ~mask)
@@ -1428,6 +1536,9 @@ def build_report(res: SweepResult) -> str:
             rep.text("Cheaper: " + line + ".")
     else:
         rep.text(rec.get("why", "no recommendation"), cls="bad")
+    if cfg:
+        for line in error_budget(rows, cfg):
+            rep.text(line)
     v = res.verification
     if v:
         if v.get("skipped"):
@@ -1538,9 +1649,11 @@ def build_report(res: SweepResult) -> str:
         front = pareto(cert, lambda c: c["coef_bits"] + c["state_bits"] / 1000.0, lambda c: c["rms_worst_c"])
         ax.step([c["coef_bits"] for c in front], [c["rms_worst_c"] for c in front], "k-", where="post",
                 lw=1.5, label="Pareto front")
-        for c in front:
-            ax.annotate(f"{c['realization'][0]} s{c['speed']:g} x{c['state_bits']}", (c["coef_bits"], c["rms_worst_c"]),
-                        fontsize=7, xytext=(3, 3), textcoords="offset points")
+        for t, c in enumerate(front):      # readable: full words, alternating above / below the step
+            ax.annotate(f"{c['realization']}, speed {c['speed']:g}, {c['state_bits']}-bit states",
+                        (c["coef_bits"], c["rms_worst_c"]), fontsize=8, xytext=(4, 8 if t % 2 == 0 else -12),
+                        textcoords="offset points",
+                        bbox=dict(boxstyle="round,pad=0.15", fc="white", ec="none", alpha=0.8))
     ax.axhline(g.target_rms, color="r", ls="--", lw=1, label="target")
     if cfg:
         ax.plot(cfg["coef_bits"], cfg["rms_worst_c"], "r*", ms=14, label="recommendation")
@@ -1550,7 +1663,7 @@ def build_report(res: SweepResult) -> str:
     ax.legend(fontsize=8)
     ax.grid(True, which="both", alpha=0.3)
     rep.figure(fig, "Certified, saturation-free configurations (worst case over the noise levels); "
-                    "front labels: realization, speed, state bits")
+                    "front labels: realization, observer speed, state word length")
     if any(c.get("instr_per_step") for c in cert):
         fig, ax = plt.subplots(figsize=(7.5, 4.0))
         cc = [c for c in cert if c.get("instr_per_step")]
@@ -1573,21 +1686,25 @@ def build_report(res: SweepResult) -> str:
             break
     if low is None:
         low = min(g.coef_bits)
-    grp = res.groups.get(nom["speed"])
+    pm_speed, pm_sb = nom["speed"], nom["state_bits"]
+    if cfg:            # drawn at the recommended point (issue 12)
+        low, pm_speed, pm_sb = cfg["coef_bits"], cfg["speed"], cfg["state_bits"]
+    grp = res.groups.get(pm_speed)
     if grp is not None and grp.ok:
         Ts = mdl.Ts
         panels = []
         bnd = grp.design.region.boundary_points(400)
         zb = grp.design.z_region.boundary_points(400)
         for real in g.realizations:
-            pt = next((p for p in res.points if p["speed"] == nom["speed"] and p["realization"] == real
-                       and p["coef_bits"] == low and p["state_bits"] == nom["state_bits"] and "poles_hat" in p), None)
+            pt = next((p for p in res.points if p["speed"] == pm_speed and p["realization"] == real
+                       and p["coef_bits"] == low and p["state_bits"] == pm_sb and "poles_hat" in p), None)
             if pt is None:
                 continue
             zf = np.array([complex(*z) for mode in pt["poles_float"] for z in mode])
             zh = np.array([complex(*z) for mode in pt["poles_hat"] for z in mode])
             with np.errstate(divide="ignore", invalid="ignore"):
-                panels.append((f"{real}, {low}-bit coefficients ({pt['status']})",
+                mark = " - recommended" if cfg and real == cfg["realization"] else ""
+                panels.append((f"{real}, {low}-bit coefficients, speed {pm_speed:g} ({pt['status']}){mark}",
                                [("configured s-region", bnd), ("z-region used, mapped log(z)/Ts", np.log(zb) / Ts)],
                                [("float poles", np.log(zf.astype(complex)) / Ts, "o"),
                                 ("quantized poles", np.log(zh.astype(complex)) / Ts, "x")]))
@@ -1731,14 +1848,15 @@ def trace_picks(res: SweepResult) -> tuple:
     """Speeds and word lengths of the three traces (paper Figs 12-14): the
     fastest feasible speed (high gain), the slowest (low gain) and the one
     with the lowest RMS (balanced) at the nominal condition, all with the
-    grid's largest word lengths (so the gain alone differs) and the
-    recommended (else delta) realization."""
+    recommended word lengths and realization (else the grid's largest and
+    delta), so the gain alone differs."""
     g = res.grid
     nom = _nominal(res)
     feas = [s for s in g.speeds if res.groups[s].ok]
     rec = (res.recommendation or {}).get("config") or {}
     real = rec.get("realization", "delta" if "delta" in g.realizations else g.realizations[0])
-    cb, sb = max(g.coef_bits), max(g.state_bits)
+    # the recommended word lengths (issue 12), else the grid's largest
+    cb, sb = rec.get("coef_bits", max(g.coef_bits)), rec.get("state_bits", max(g.state_bits))
     rms = {}
     for s in feas:
         rs = _rows(res, speed=s, realization=real, coef_bits=cb, state_bits=sb, adc_bits=nom["adc_bits"],
@@ -1864,8 +1982,17 @@ def cli_sweep(args) -> int:
     rec = res.recommendation or {}
     if rec.get("config"):
         c = rec["config"]
+        cost = ""
+        if c.get("instr_per_step") is not None:
+            cost = (f"; {grid.cpu}: {c['instr_per_step']:.0f} instructions/step in range, worst "
+                    f"{c.get('instr_max')} (saturating path included), <= {c.get('cycles_max')} cycles, "
+                    f"flash {c.get('flash_linked')} B, state RAM {c.get('state_bytes')} B")
         con.print(f"recommendation: {_cfg_text(c)}: worst-case RMS {c['rms_worst_c']:.3g} degC "
-                  f"<= target {grid.target_rms:g}")
+                  f"<= target {grid.target_rms:g}{cost}", soft_wrap=True)
+        con.print(f"generate it : pydesign generate {out}/recommended.toml --out <dir>", soft_wrap=True,
+                  markup=False)
+        for line in rec.get("error_budget", []):
+            con.print(line, soft_wrap=True, markup=False)
     else:
         con.print(f"recommendation: none ({rec.get('why', '')})")
     v = res.verification or {}
