@@ -200,3 +200,26 @@ def test_simulate_score_prints_after_startup_and_modes(tmp_path, capsys):
     assert "mode switches: worst |e| within 30 s" in out
     ratio = float(out.split("estimate / raw = ")[1].split(")")[0])
     assert ratio < 0.5                                  # the fitted example beats the raw sensor
+
+
+def test_modes_seen_only_in_startup_share_the_base_parameters(small_fit):
+    """Warm-up occurs only in the first ~30 s of the public training logs
+    (inside the start-up window): it gets no thermal override of its own
+    (an override fitted there went to 0 loss and ran high in later warm-ups)."""
+    from pydesign.studies import fit
+
+    template = _spec.parse(fit.DEFAULT_TEMPLATE, "default")
+    logs = fit.load_training(TRAIN, template)
+    sec = fit.mode_seconds(logs, len(template.modes))
+    assert sec[0] == 0.0 and np.all(sec[1:] >= fit.MIN_MODE_S)
+    assert fit.sparse_modes(template, logs) == ["warmup"]
+    t = fit._override_template(template, "template", ["warmup"])
+    assert (t.modes[0].loss, t.modes[0].couplings) == ({}, [])
+    assert t.modes[2].loss == template.modes[2].loss and t.modes[2].couplings == template.modes[2].couplings
+    t = fit._override_template(template, "loss0", ["warmup"])
+    assert t.modes[0].loss == {} and t.modes[3].loss == {"roller": 1.4} and t.modes[3].couplings == []
+    assert t.modes[4].heater_gain == {"lamp": 0.0}
+    fr, out = small_fit
+    sp = _spec.parse((out / "model.toml").read_text())
+    assert sp.modes[0].loss == {} and sp.modes[0].couplings == [] and sp.modes[0].C == {}
+    assert any("share the base parameters: warmup" in n for n in fr.notes)

@@ -18,7 +18,11 @@ never by a constant tuned on one machine:
    part; an observer is designed for each of a few regions and scored on the
    held-out part (RMS after start-up, ``score.py``). The regions are tied
    to the unit's own time scale: guaranteed decay ``alpha`` and fastest pole
-   ``fast`` as multiples of ``1/T``.
+   ``fast`` as multiples of ``1/T``. A mode with less than ``MIN_MODE_S``
+   of training data after the start-up window (typically warm-up, seen only
+   at the start of every log) gets no thermal override: it shares the base
+   parameters (:func:`sparse_modes`) -- validation, which does not score
+   start-up, could not judge an override fitted on those few seconds.
 5. **Observer**: for the best structure, the disturbance (offset-free
    heat-flux state on node 0), the full region grid and the objectives are
    validated the same way.
@@ -121,6 +125,7 @@ coef_bits = 32
 prefix = "fuser_obs"
 """
 
+MIN_MODE_S = 60.0          # a mode needs this much data after start-up to get its own parameters
 MIN_LOG_S = 240.0          # a training log shorter than this cannot show start-up + steady modes
 ALPHA_T = (0.05, 0.1, 0.2, 0.4)   # guaranteed decay alpha = x / T  [rad/s]
 FAST_T = (2.0, 4.0, 8.0)          # fastest closed-loop pole c + ra = x / T  [rad/s]
@@ -239,27 +244,59 @@ def region_from(alpha: float, fast: float) -> dict:
             "rb": float(f"{c:.6g}")}
 
 
-def _override_template(template, overrides: str):
+def mode_seconds(logs, n_modes: int, startup: float = _score.STARTUP_S) -> np.ndarray:
+    """Seconds of data per mode id after each log's start-up window, ``(n_modes,)``."""
+    out = np.zeros(n_modes)
+    for lg in logs:
+        keep = (lg.t - lg.t[0]) >= startup
+        dt = float(np.median(np.diff(lg.t))) if len(lg.t) > 1 else 0.0
+        out += np.bincount(lg.mode[keep].astype(int), minlength=n_modes)[:n_modes] * dt
+    return out
+
+
+def sparse_modes(template, logs) -> list:
+    """Modes whose own parameters the training logs cannot support: less than
+    ``MIN_MODE_S`` of data after the start-up window. Physical rule, not a
+    tuned one: a mode seen only inside the start-up transient (typically
+    warm-up, at the beginning of every training log) has its override fitted
+    on a handful of seconds where the initial-state error dominates, and
+    validation cannot judge it (start-up is not scored). Such a mode shares
+    the base parameters (the template's mode without overrides, e.g.
+    standby) instead of an override fitted to noise -- its heater gains
+    (e.g. a relay open in that mode) are kept."""
+    sec = mode_seconds(logs, len(template.modes))
+    return [m.name for k, m in enumerate(template.modes) if sec[k] < MIN_MODE_S]
+
+
+def _override_template(template, overrides: str, shared: Sequence[str] = ()):
     """The template with only node 0's per-mode loss overridden ("loss0"):
     per-mode couplings and capacities dropped (heater gains, e.g. a relay
-    that is open in a mode, are kept)."""
-    if overrides == "template":
-        return template
+    that is open in a mode, are kept). Modes in ``shared`` (see
+    :func:`sparse_modes`) keep no thermal override at all."""
     n0 = template.thermal.nodes[0]
+    if overrides == "template" and not shared:
+        return template
     modes = []
     for m in template.modes:
         d = {"name": m.name, "heater_gain": dict(m.heater_gain)}
-        if n0 in m.loss or m.couplings or m.C:
+        if m.name in shared:
+            pass
+        elif overrides == "template":
+            d.update(loss=dict(m.loss), C=dict(m.C),
+                     couplings=[c.model_dump(exclude_none=True) for c in m.couplings])
+        elif n0 in m.loss or m.couplings or m.C:
             d["loss"] = {n0: m.loss.get(n0, template.thermal.loss[0])}
         modes.append(d)
     return _paper._with(template, modes=modes)
 
 
-def fit_network(template, logs, N: int, overrides: str, strict: bool, ftol: float = FOLD_FTOL):
+def fit_network(template, logs, N: int, overrides: str, strict: bool, ftol: float = FOLD_FTOL,
+                shared: Sequence[str] = ()):
     """``identify`` with the sensor fixed. ``strict``: refuse parameters the
     logs cannot pin down (the final fit); else keep every parameter (folds;
-    overrides of modes the fold does not visit stay at their start)."""
-    template = _override_template(template, overrides)
+    overrides of modes the fold does not visit stay at their start).
+    ``shared``: modes without own thermal parameters (:func:`sparse_modes`)."""
+    template = _override_template(template, overrides, shared)
     net, idx = _identify._make_net(template, N, None, logs)
     seen = {template.modes[k].name for k in np.unique(np.concatenate([lg.mode for lg in logs]))}
     modes = {m.name for m in template.modes}
@@ -455,6 +492,11 @@ def fit(train_paths: Sequence[str | Path], config: str | Path | None = None,
 
     # 4. structure
     t0 = time.perf_counter()
+    shared = sparse_modes(template, train)
+    if shared:
+        notes.append(f"modes with < {MIN_MODE_S:g} s of training data after start-up share the base "
+                     f"parameters: {', '.join(shared)}")
+        say(notes[-1])
     Nt = len(template.thermal.nodes)
     node_list = list(grid.get("nodes", range(1, Nt + 1)))
     over_list = list(grid.get("overrides", ("template", "loss0")))
@@ -496,10 +538,12 @@ def fit(train_paths: Sequence[str | Path], config: str | Path | None = None,
                 # as the final fit (unidentifiable parameters pruned or refused);
                 # a fold too short for that keeps every parameter instead
                 try:
-                    fold_models[(N, ov, f)] = fit_network(tm, corr(tr), N, ov, strict=True)
+                    fold_models[(N, ov, f)] = fit_network(tm, corr(tr), N, ov, strict=True,
+                                                              shared=shared)
                 except DesignError:
                     try:
-                        fold_models[(N, ov, f)] = fit_network(tm, corr(tr), N, ov, strict=False)
+                        fold_models[(N, ov, f)] = fit_network(tm, corr(tr), N, ov, strict=False,
+                                                              shared=shared)
                     except DesignError as e:
                         notes.append(f"N = {N}, overrides {ov}, fold {f + 1}: {e}")
                         ok = False
@@ -578,7 +622,7 @@ def fit(train_paths: Sequence[str | Path], config: str | Path | None = None,
             say(f"final network fit on all logs: N = {c.nodes}, overrides {c.overrides}")
             try:
                 full_models[st] = fit_network(tm, corr(train), c.nodes, c.overrides, strict=True,
-                                              ftol=1e-8)
+                                              ftol=1e-8, shared=shared)
             except DesignError as e:
                 full_models[st] = e
         ir = full_models[st]
@@ -661,6 +705,10 @@ def model_toml(sp, template, c: Candidate, ir, sensor: dict, train, fold_kind: s
               f"validation RMS {c.score:.3f} K.",
               "Open-loop fit RMS [K] per log (theta = node 0 vs thermocouple, y = sensor): "
               + ", ".join(f"{k} {v['theta']:.3f}/{v['y']:.3f}" for k, v in ir.rms_per_log.items())]
+    shared = sparse_modes(template, train)
+    if shared:
+        header.append(f"Modes with < {MIN_MODE_S:g} s of training data after start-up share the base "
+                      f"parameters: {', '.join(shared)}")
     if ir.pruned:
         header.append(f"Fitted to ~0 and fixed at 0: {', '.join(ir.pruned)}")
     text = _toml_writer.document(out, header)
