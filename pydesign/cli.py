@@ -318,7 +318,7 @@ def make_parser() -> argparse.ArgumentParser:
     w.add_argument("--cpu", help="Cortex-M target for code size / instructions per step (pydesign.verify.target)")
     w.add_argument("--no-verify", action="store_true", help="skip re-simulating the recommendation in C")
     w.add_argument("--no-progress", action="store_true", help="no progress bar")
-    w.set_defaults(fn=_lazy("studies.sweep", "cli_sweep"))
+    w.set_defaults(fn=_lazy("studies.sweep.command", "cli_sweep"))
     pa = sub.add_parser("paper", help="the paper's experiments: toy problem, Table I on data")
     psub = pa.add_subparsers(dest="paper_cmd", required=True, parser_class=_Parser)
     pt = psub.add_parser("toy", help="section III-A: model-based vs model-free (Figs. 5, 8, 9)")

@@ -266,7 +266,7 @@ def test_settling_times():
     err = np.zeros((2, 20))
     err[0, 10:14] = 5.0           # settles 2 s after the switch at 10
     err[1, 0:10] = 5.0            # never settles in the first segment
-    t, uns = sweep._settling(err, modes, Ts, band=1.0, win=1)
+    t, uns = sweep.engine._settling(err, modes, Ts, band=1.0, win=1)
     assert t.tolist() == [[0.0, 2.0], [5.0, 0.0]]
     assert uns.tolist() == [[False, False], [True, False]]
 
@@ -369,7 +369,7 @@ def test_refuses_to_replace_a_folder_that_is_not_a_sweep_output(tmp_path):
 def test_unreachable_scheduler_is_a_one_line_error(monkeypatch, capsys):
     from pydesign import cli
 
-    monkeypatch.setattr(sweep, "SCHEDULER_TIMEOUT", 2)
+    monkeypatch.setattr(sweep.engine, "SCHEDULER_TIMEOUT", 2)
     code = cli.main(["sweep", str(FUSER), "--out", "/nonexistent/never", "--no-progress", "--speeds", "1",
                      "--coef-bits", "16", "--state-bits", "32", "--realizations", "delta", "--noise", "0.1",
                      "--adc-bits", "12", "--datasets", "1", "--steps", "200", "--scheduler", "tcp://127.0.0.1:9"])

@@ -46,9 +46,7 @@ Dask ``distributed`` cluster with ``--scheduler``). A failing point
 from __future__ import annotations
 
 import contextlib
-import csv
 import hashlib
-import json
 import math
 import os
 import time
@@ -58,8 +56,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import DesignError
-from ..core.fixedpoint import INT32_MAX, INT32_MIN
+from ...errors import DesignError
+from ...core.fixedpoint import INT32_MAX, INT32_MIN
 
 #: realizations in grid order
 REALIZATIONS = ("shift", "delta")
@@ -217,7 +215,7 @@ def scale_region(region: dict, factor: float) -> dict:
 def speed_spec(spec, factor: float, **fixed_point):
     """A validated copy of ``spec`` with the region scaled and optional
     ``[fixed_point]`` overrides."""
-    from ..core import spec as _spec
+    from ...core import spec as _spec
 
     d = spec.model_dump()
     d["region"] = scale_region(d["region"], float(factor))
@@ -229,7 +227,7 @@ def speed_spec(spec, factor: float, **fixed_point):
 
 
 def region_label(spec, factor: float) -> str:
-    from ..core import regions as _regions
+    from ...core import regions as _regions
 
     return _regions.region_from_dict(scale_region(spec.region.model_dump(), factor)).name
 
@@ -257,12 +255,12 @@ class Group:
 
 def design_group(spec_text: str, spec_name: str, speed: float) -> Group:
     """Design one speed (a worker task): LMI design + the state bound SDP."""
-    from ..core import design as _design
-    from ..core import discretize as _discretize
-    from ..core import model as _model
-    from ..core import quantize as _quantize
-    from ..core import regions as _regions
-    from ..core import spec as _spec
+    from ...core import design as _design
+    from ...core import discretize as _discretize
+    from ...core import model as _model
+    from ...core import quantize as _quantize
+    from ...core import regions as _regions
+    from ...core import spec as _spec
 
     t0 = time.perf_counter()
     spec = _spec.parse(spec_text, spec_name)
@@ -284,9 +282,9 @@ def design_group(spec_text: str, spec_name: str, speed: float) -> Group:
 def quantize_point(spec, group: Group, realization: str, coef_bits: int, state_bits: int):
     """Quantize + exactly certify one point of a feasible group. Returns
     ``(PipelineResult, None)`` or ``(None, reason)`` if quantization fails."""
-    from ..core import certify as _certify
-    from ..core import pipeline as _pipeline
-    from ..core import quantize as _quantize
+    from ...core import certify as _certify
+    from ...core import pipeline as _pipeline
+    from ...core import quantize as _quantize
 
     sp = speed_spec(spec, group.speed, coef_bits=int(coef_bits), state_bits=int(state_bits),
                     realization=realization)
@@ -307,8 +305,8 @@ def quantize_point(spec, group: Group, realization: str, coef_bits: int, state_b
 def build_point(config, speed: float, realization: str, coef_bits: int, state_bits: int):
     """Independent rebuild of one sweep point from the design file through
     ``pipeline.run`` (a fresh design; used to re-check a recommendation)."""
-    from ..core import pipeline as _pipeline
-    from ..core import spec as _spec
+    from ...core import pipeline as _pipeline
+    from ...core import spec as _spec
 
     spec, h = _spec.load(config)
     sp = speed_spec(spec, speed, coef_bits=int(coef_bits), state_bits=int(state_bits),
@@ -344,7 +342,7 @@ def simulate_plant(model, n_steps: int, seed: int, index: int, mismatch: float =
     a few degC from the observer's uniform guess). The
     plant is the model with a per-mode relative error ``mismatch`` on the
     rows of the unmeasured states (see :class:`Grid`)."""
-    from ..core.discretize import zoh
+    from ...core.discretize import zoh
 
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), 1, int(index)]))
     M, n = model.n_modes, model.n_states
@@ -495,7 +493,7 @@ def int_inputs(q, traj: Trajectories) -> tuple[np.ndarray, np.ndarray]:
     """Integer operand inputs ``w = [u, y, a]`` (B, K, m + 2) in the formats
     of ``q`` (ambient = the constant when it is not a runtime input) and the
     first reading ``y0`` (B,) in Q(f_T): exactly what the C API receives."""
-    from .data import to_int
+    from ..data import to_int
 
     u = to_int(traj.u, q.f_u)
     y = to_int(traj.y, q.f_T)
@@ -543,7 +541,7 @@ def simulate_batch(qs, modes: np.ndarray, w: np.ndarray, y0: np.ndarray, F=None,
 
     Exactness: every partial sum is bounded by ``acc_bound`` < 2**63
     (``quantize.py``), so int64 products and sums equal the C's."""
-    from ..core.reference import init_state
+    from ...core.reference import init_state
 
     q0 = qs[0]
     P = len(qs)
@@ -749,7 +747,7 @@ def run_chunk(spec_text: str, spec_name: str, group: Group, points: list, traj: 
     """A worker task: quantize, certify and simulate a chunk of points of one
     speed on the simulated data sets ``traj`` and the logs ``log_traj``.
     Returns {"rows": [...], "points": [...], "seconds": float, "sim_steps": int}."""
-    from ..core import spec as _spec
+    from ...core import spec as _spec
 
     t0 = time.perf_counter()
     spec = _spec.parse(spec_text, spec_name)
@@ -921,7 +919,7 @@ def check_cpu(cpu: str) -> str:
     """The canonical CPU name for ``--cpu``, or DesignError (unknown CPU, or
     the cross compiler / emulator missing: asked-for figures are not
     silently left out)."""
-    from ..verify import target
+    from ...verify import target
 
     c = target.get_cpu(cpu)
     if c.name not in target.FIXED_CPUS:
@@ -940,9 +938,9 @@ def _target_costs(ok, rows, cpu: str) -> None:
     empty cost columns (its row is still a result)."""
     import tempfile
 
-    from ..codegen import emit
-    from ..verify import target
-    from ..verify.check import random_trajectories
+    from ...codegen import emit
+    from ...verify import target
+    from ...verify.check import random_trajectories
 
     by_point = {}
     for pid, pt, res in ok:
@@ -1067,9 +1065,9 @@ def run_sweep(config, grid: Grid, data=(), scheduler: str | None = None, workers
               progress: bool = True, verify: bool = True, console=None) -> SweepResult:
     """Run the whole sweep (see the module docstring); returns a
     :class:`SweepResult` (nothing is written)."""
-    from . import data as _data
-    from ..core import model as _model
-    from ..core import spec as _spec
+    from .. import data as _data
+    from ...core import model as _model
+    from ...core import spec as _spec
 
     grid.validate()
     if grid.cpu:
@@ -1140,6 +1138,8 @@ def run_sweep(config, grid: Grid, data=(), scheduler: str | None = None, workers
                    "(plus the read-out requantization)",
         "cpu": grid.cpu,
     }
+    from .recommend import recommend, verify_recommendation  # noqa: the recommendation reads SweepResult
+
     res.recommendation = recommend(rows, grid)
     if verify and res.recommendation and res.recommendation.get("config"):
         res.verification = verify_recommendation(res)
@@ -1147,314 +1147,6 @@ def run_sweep(config, grid: Grid, data=(), scheduler: str | None = None, workers
     return res
 
 
-# ======================================================== recommendation
-CONFIG_KEYS = ("speed", "realization", "coef_bits", "state_bits", "adc_bits")
-
-
-def configs(rows: list) -> list[dict]:
-    """Rows grouped by configuration (speed, realization, coef_bits,
-    state_bits, adc_bits) over the noise levels: worst-case figures."""
-    by = {}
-    for r in rows:
-        by.setdefault(tuple(r[k] for k in CONFIG_KEYS), []).append(r)
-    out = []
-    for key, rs in by.items():
-        rms = [r["rms_c"] if r["rms_c"] is not None or r["log_rms_c"] is None else r["log_rms_c"] for r in rs]
-        ok = all(r["certified"] for r in rs) and all(v is not None for v in rms)
-        worst = max(rms) if ok else None
-        out.append({**dict(zip(CONFIG_KEYS, key)), "certified": all(r["certified"] for r in rs),
-                    "status": rs[0]["status"], "reason": rs[0]["reason"],
-                    "rms_worst_c": worst,
-                    "rms_by_noise": {str(r["noise_c"]): v for r, v in zip(rs, rms)},
-                    "sat_count": sum(r["sat_count"] or 0 for r in rs),
-                    "overflow_count": sum(r["overflow_count"] or 0 for r in rs),
-                    "instr_per_step": rs[0].get("instr_per_step"),
-                    **{k: rs[0].get(k) for k in ("instr_max", "cycles_max", "flash_linked", "state_bytes",
-                                                   "error_bound_c", "adversarial_c")},
-                    "point": rs[0]["point"]})
-    return out
-
-
-def cost_key(c: dict) -> tuple:
-    """Cheapest first: worst-case instructions per step (in-range and
-    saturating paths, when measured on a CPU), flash, then coefficient bits (flash, multiply width), state bits (RAM, arithmetic
-    width), ADC bits (hardware), shift before delta (one add per row less)."""
-    ins = c.get("instr_max") if c.get("instr_max") is not None else c.get("instr_per_step")
-    adc = c["adc_bits"] if c["adc_bits"] else 64  # "no ADC" = ideal, the most expensive
-    fl = c.get("flash_linked")
-    return (ins if ins is not None else math.inf, fl if fl is not None else 0, c["coef_bits"], c["state_bits"], adc,
-            c["realization"] == "delta")
-
-
-def meets(c: dict, target: float) -> bool:
-    return bool(c["certified"] and c["rms_worst_c"] is not None and c["rms_worst_c"] <= target
-                and c["sat_count"] == 0 and c["overflow_count"] == 0)
-
-
-def recommend(rows: list, grid: Grid) -> dict:
-    """The cheapest configuration (:func:`cost_key`) that is certified, never
-    saturates and meets ``grid.target_rms`` on the simulated data sets at
-    every noise level of the grid (ties: the lower worst-case RMS), and why
-    the next cheaper ones do not."""
-    cs = configs(rows)
-    target = grid.target_rms
-    good = sorted([c for c in cs if meets(c, target)], key=lambda c: (cost_key(c), c["rms_worst_c"]))
-    out = {"target_rms_c": target, "candidates": [dict(c) for c in good[:5]], "config": None}
-    if not good:
-        cert = [c for c in cs if c["certified"] and c["rms_worst_c"] is not None]
-        best = min(cert, key=lambda c: c["rms_worst_c"]) if cert else None
-        out["why"] = (f"no configuration meets RMS <= {target:g} degC at every noise level; "
-                      + (f"the best certified one reaches {best['rms_worst_c']:.3g} degC "
-                         f"({_cfg_text(best)})" if best else "no point is certified"))
-        out["best"] = best
-        return out
-    rec = good[0]
-    out["config"] = rec
-    cheaper = sorted({c["coef_bits"] for c in cs if c["coef_bits"] < rec["coef_bits"]})
-    reasons = []
-    for cb in cheaper[-2:]:
-        cand = [c for c in cs if c["coef_bits"] == cb]
-        cert = [c for c in cand if c["certified"]]
-        if not cert:
-            reasons.append(f"{cb}-bit coefficients: no speed/realization is certified "
-                           f"({_short(cand[0]['reason']) if cand else ''})")
-        else:
-            b = min(cert, key=lambda c: c["rms_worst_c"] if c["rms_worst_c"] is not None else 1e300)
-            reasons.append(f"{cb}-bit coefficients: best certified {_cfg_text(b)} reaches "
-                           f"{b['rms_worst_c']:.3g} degC" if b["rms_worst_c"] is not None else
-                           f"{cb}-bit coefficients: no usable result")
-    sp = sorted({c["speed"] for c in good if (c["coef_bits"], c["state_bits"], c["adc_bits"], c["realization"]) ==
-                 (rec["coef_bits"], rec["state_bits"], rec["adc_bits"], rec["realization"])})
-    rule = ("fewest instructions per step on " + str(grid.cpu) + ", then coefficient bits, state bits, ADC bits"
-            if rec.get("instr_per_step") is not None else
-            "fewest coefficient bits, then state bits, then ADC bits")
-    out["why"] = (f"cheapest configuration ({rule}) "
-                  f"that is certified exactly, never saturates and keeps the RMS error "
-                  f"<= {target:g} degC at every noise level ({', '.join(f'{k} degC: {v:.3g}' for k, v in rec['rms_by_noise'].items())}); "
-                  f"speeds meeting the target with this word length: {', '.join(f'{s:g}' for s in sp)}; "
-                  f"the lowest worst-case RMS among them is speed {rec['speed']:g}")
-    out["cheaper"] = reasons
-    out["error_budget"] = error_budget(rows, rec)
-    return out
-
-
-def error_budget(rows: list, cfg: dict) -> list[str]:
-    """Which error term dominates at the recommended point, per data source:
-    quantization (RMS of fixed - float on the same inputs; on the logs the
-    max), sensor noise (the observer's noise gain x sigma) and the rest,
-    attributed to model mismatch and transients (what the float observer
-    itself gets wrong: sqrt(total^2 - quantization^2 - noise^2))."""
-    mine = [r for r in rows if r["point"] == cfg["point"] and r["adc_bits"] == cfg["adc_bits"]]
-    out = []
-    for r in mine:
-        tot, q, ng = r.get("rms_c"), r.get("ff_rms_c"), r.get("noise_gain")
-        if tot is None or q is None:
-            continue
-        nz = (ng or 0.0) * float(r["noise_c"])
-        rest = math.sqrt(max(0.0, tot ** 2 - q ** 2 - nz ** 2))
-        terms = {"quantization": q, "sensor noise": nz, "model mismatch / transients": rest}
-        dom = max(terms, key=terms.get)
-        out.append(f"Error budget, simulated sets at noise {r['noise_c']:g} degC: RMS {tot:.3g} degC = "
-                   f"quantization {q:.2g} + sensor noise {nz:.2g} + model mismatch / transients {rest:.2g} "
-                   f"(root sum of squares): {dom} dominates.")
-    r = next((r for r in mine if r.get("log_rms_c") is not None), None)
-    if r is not None:
-        tot, q = r["log_rms_c"], r.get("log_ff_max_c") or 0.0
-        dom = "quantization" if q >= 0.5 * tot else "model mismatch and the real sensor (not quantization)"
-        out.append(f"Error budget, the --data logs: RMS {tot:.3g} degC against the reference, of which "
-                   f"quantization is at most {q:.2g} degC (max |fixed - float|): {dom} dominates.")
-    return out
-
-
-def _short(text: str, n: int = 140) -> str:
-    """``text`` cut at a word boundary to at most ``n`` characters."""
-    text = " ".join(str(text).split())
-    if len(text) <= n:
-        return text
-    return text[:n].rsplit(" ", 1)[0] + " ..."
-
-
-def _cfg_short(c: dict) -> str:
-    adc = f"ADC {c['adc_bits']}" if c["adc_bits"] else "no ADC"
-    return f"speed {c['speed']:g} {c['realization']} {c['coef_bits']}/{c['state_bits']} bits, {adc}"
-
-
-def _cfg_text(c: dict) -> str:
-    adc = f"{c['adc_bits']}-bit ADC" if c["adc_bits"] else "no ADC"
-    return (f"speed {c['speed']:g}, {c['realization']}, {c['coef_bits']}-bit coefficients, "
-            f"{c['state_bits']}-bit states, {adc}")
-
-
-def verify_recommendation(res: SweepResult, seed_offset: int = 1000, tries: int = 3) -> dict:
-    """Re-simulate the recommendation (and, if it misses, the next
-    candidates) through the *generated C* (cffi, one call per trajectory) on
-    fresh data sets (seed + ``seed_offset``), and check the batch model
-    against the C bit for bit on the same data."""
-    import tempfile
-
-    from ..verify import check
-    from ..codegen import emit
-    from ..verify.check import compiler
-
-    grid = res.grid
-    import shutil
-
-    if not shutil.which(compiler()):
-        return {"skipped": f"no C compiler ({compiler()}) for the re-simulation"}
-    if grid.datasets == 0:
-        return {"skipped": "no simulated data sets (--datasets 0): nothing to re-simulate"}
-    from ..core import spec as _spec
-
-    spec = _spec.parse(res.spec_text, res.spec_name)
-    cands = res.recommendation.get("candidates", [])[:tries]
-    fresh = replace(grid, seed=grid.seed + seed_offset, noise=grid.noise)
-    out = {"seed": fresh.seed, "datasets": grid.datasets, "steps": grid.steps, "tried": []}
-    for c in cands:
-        g = res.groups[c["speed"]]
-        r, why = quantize_point(spec, g, c["realization"], c["coef_bits"], c["state_bits"])
-        if r is None:   # cannot happen for a certified candidate; never crash on it
-            out["tried"].append({"config": {k: c[k] for k in CONFIG_KEYS}, "error": why, "meets": False})
-            continue
-        g2 = replace(fresh, adc_bits=(c["adc_bits"],))
-        traj = make_trajectories(res.model, g2)
-        with tempfile.TemporaryDirectory() as tmp:
-            emit.write(r, Path(tmp) / "obs", allow_uncertified=False)
-            host = check.HostObserver(Path(tmp) / "obs")
-            q = r.quantized
-            w, y0 = int_inputs(q, traj)
-            m = q.n_api_inputs
-            u_api = w[:, :, :q.n_heaters] if not q.ambient_runtime else \
-                np.concatenate([w[:, :, :q.n_heaters], w[:, :, -1:]], axis=2)
-            est_c = np.stack([host.run(int(y0[b]), traj.modes[b], u_api[b].reshape(-1, m), w[b, :, q.n_heaters])[0]
-                              for b in range(traj.B)])
-        batch = simulate_batch([q], traj.modes, w, y0)
-        err = np.ldexp(est_c.astype(float), -q.f_T) - traj.theta
-        by_noise = {}
-        for ci, (nz, adc) in enumerate(g2.conditions()):
-            bs = traj.cond == ci
-            by_noise[str(nz)] = float(np.sqrt(np.mean(err[bs] ** 2)))
-        worst = max(by_noise.values())
-        entry = {"config": {k: c[k] for k in CONFIG_KEYS}, "rms_by_noise": by_noise, "rms_worst_c": worst,
-                 "meets": bool(worst <= grid.target_rms), "bit_exact": bool(np.array_equal(batch.est[0], est_c)),
-                 "steps": int(traj.length.sum())}
-        out["tried"].append(entry)
-        if entry["meets"]:
-            out.update(entry)
-            if c is not cands[0]:  # the cheaper candidates missed on the fresh data
-                res.recommendation["config_before_verification"] = cands[0]
-                res.recommendation["config"] = c
-                res.recommendation["why"] += (" (the cheaper candidates missed the target on the fresh "
-                                              "re-simulation)")
-            return out
-    out.update({"meets": False, "config": None})
-    return out
-
-
-# =============================================================== outputs
-def _toml_value(v) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, int):
-        return str(v)
-    if isinstance(v, float):
-        return repr(v)
-    if isinstance(v, str):
-        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
-    raise DesignError(f"cannot write {v!r} to TOML")
-
-
-def _toml_table(name: str, d: dict) -> list[str]:
-    """``[name]`` with scalar keys, then ``[[name.key]]`` for lists of
-    tables (an intersection's parts)."""
-    out = [f"[{name}]"] + [f"{k} = {_toml_value(v)}" for k, v in d.items() if not isinstance(v, list)]
-    for k, v in d.items():
-        if isinstance(v, list):
-            for part in v:
-                out += ["", f"[[{name}.{k}]]"] + [f"{pk} = {_toml_value(pv)}" for pk, pv in part.items()]
-    return out
-
-
-def recommended_toml(spec_text: str, spec_name: str, config: dict) -> str:
-    """The design file of a sweep's pick: the swept file with its
-    ``[region]`` scaled by the pick's speed and its ``[fixed_point]``
-    word lengths and realization replaced (every other line kept); the
-    result is re-parsed and checked to hold exactly those values, so
-    ``pydesign generate`` accepts it as is."""
-    from ..core import spec as _spec
-
-    spec = _spec.parse(spec_text, spec_name)
-    region = scale_region(spec.region.model_dump(), float(config["speed"]))
-    fp = spec.fixed_point.model_dump()
-    fp.update(realization=config["realization"], coef_bits=int(config["coef_bits"]),
-              state_bits=int(config["state_bits"]))
-    keep, skip = [], False
-    for line in spec_text.splitlines():
-        t = line.strip()
-        if t.startswith("["):
-            head = t.strip("[]").split("]")[0].strip()
-            skip = head in ("region", "fixed_point") or head.startswith(("region.", "fixed_point."))
-        if not skip:
-            keep.append(line)
-    while keep and not keep[-1].strip():
-        keep.pop()
-    adc = f", {config['adc_bits']}-bit ADC" if config.get("adc_bits") else ""
-    text = "\n".join(keep + [
-        "", f"# pydesign sweep pick: speed {config['speed']:g} (region scaled), {config['realization']}, "
-        f"{config['coef_bits']}-bit coefficients, {config['state_bits']}-bit states{adc}",
-        *_toml_table("region", region), "", *_toml_table("fixed_point", fp)]) + "\n"
-    got = _spec.parse(text, "recommended.toml")
-    if got.region.model_dump() != region or got.fixed_point.model_dump() != fp:
-        raise DesignError(f"{spec_name}: could not write the recommended design file "
-                          "(region or fixed_point not at top level)")
-    return text
-
-
-def write_outputs(res: SweepResult, out_dir) -> Path:
-    """Write ``report.html``, ``results.csv``, ``results.json`` and, when
-    there is a recommendation, ``recommended.toml`` (:func:`recommended_toml`)
-    into ``out_dir`` atomically (all or nothing)."""
-    from ..atomic import atomic_dir
-
-    out = Path(out_dir).absolute()
-    if out.exists() and (not out.is_dir() or (any(out.iterdir()) and not (out / "results.json").is_file())):
-        raise DesignError(f"{out} exists and is not a sweep output folder; refusing to replace it")
-    html_text = build_report(res)               # every failure happens before any disk write
-    rec = (res.recommendation or {}).get("config")
-    rec_text = recommended_toml(res.spec_text, res.spec_name, rec) if rec else None
-    with atomic_dir(out) as tmp:
-        if rec_text is not None:
-            (tmp / "recommended.toml").write_text(rec_text, encoding="utf-8")
-        mask = os.umask(0)
-        os.umask(mask)
-        os.chmod(tmp, 0o777 & ~mask)
-        with open(tmp / "results.csv", "w", newline="", encoding="utf-8") as fh:
-            wr = csv.writer(fh)
-            wr.writerow(FIELDS)
-            for r in res.rows:
-                wr.writerow(["" if r[k] is None else (f"{r[k]:.6g}" if isinstance(r[k], float) else r[k])
-                             for k in FIELDS])
-        (tmp / "results.json").write_text(json.dumps(results_doc(res), indent=1, allow_nan=False) + "\n",
-                                          encoding="utf-8")
-        (tmp / "report.html").write_text(html_text, encoding="utf-8")
-    return out
-
-
-def results_doc(res: SweepResult) -> dict:
-    g = res.grid
-    grid = {k: (list(v) if isinstance(v, tuple) else v) for k, v in g.__dict__.items()}
-    meta = dict(res.meta)
-    return {"format": "pydesign-sweep/1", "config": res.spec_name, "grid": grid, "meta": meta,
-            "fields": list(FIELDS), "rows": res.rows, "points": res.points,
-            "recommendation": res.recommendation, "verification": res.verification}
-
-
-def comparable(doc: dict) -> dict:
-    """The parts of a results document that must not depend on the executor
-    (timings and executor names removed)."""
-    return {"rows": doc["rows"], "points": doc["points"], "recommendation": doc["recommendation"]}
-
-
-# ================================================================ report
 def _nominal(res: SweepResult) -> dict:
     g = res.grid
     rec = (res.recommendation or {}).get("config") or {}
@@ -1466,539 +1158,3 @@ def _nominal(res: SweepResult) -> dict:
 
 def _rows(res, **kw):
     return [r for r in res.rows if all(r[k] == v for k, v in kw.items())]
-
-
-def delta_vs_shift(res: SweepResult, speed=None) -> list:
-    """Shift vs delta per coefficient word length at the nominal speed,
-    state bits, ADC and noise: [(coef_bits, shift_row, delta_row)]."""
-    nom = _nominal(res)
-    speed = nom["speed"] if speed is None else speed
-    out = []
-    for cb in res.grid.coef_bits:
-        pair = []
-        for real in ("shift", "delta"):
-            rs = _rows(res, speed=speed, realization=real, coef_bits=cb, state_bits=nom["state_bits"],
-                       adc_bits=nom["adc_bits"], noise_c=nom["noise_c"])
-            pair.append(rs[0] if rs else None)
-        out.append((cb, *pair))
-    return out
-
-
-def _fmt(v, f="{:.3g}"):
-    if v is None:
-        return "-"
-    if isinstance(v, bool):
-        return "yes" if v else "no"
-    if isinstance(v, float):
-        return f.format(v)
-    return str(v)
-
-
-def build_report(res: SweepResult) -> str:
-    """The self-contained HTML report (figures embedded)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from . import report as _report
-
-    g, rows = res.grid, res.rows
-    rep = _report.Report(f"Quantization sweep: {res.spec_name}")
-    mdl = res.model
-    nom = _nominal(res)
-    rec = res.recommendation or {}
-    cfg = rec.get("config")
-    rep.text(f"Model {res.spec_name}: {mdl.n_states} states, {mdl.n_modes} modes "
-             f"({', '.join(mdl.mode_names)}), Ts = {mdl.Ts:g} s. Grid: speeds {list(g.speeds)} x "
-             f"realizations {list(g.realizations)} x coefficient bits {list(g.coef_bits)} x state bits "
-             f"{list(g.state_bits)} = {res.meta['points']} points, each under noise "
-             f"{list(g.noise)} degC x ADC {list(g.adc_bits)} bits = {res.meta['rows']} rows; "
-             f"{g.datasets} simulated data sets of {g.steps} steps per condition (model mismatch "
-             f"{g.mismatch:g}, seed {g.seed})" + (f" + logs {', '.join(res.meta['logs'])}" if res.meta['logs'] else "")
-             + f". Executor: {res.meta['executor']}; sweep wall time {res.meta['wall_seconds_sweep']:.1f} s "
-             f"({res.meta['rows'] / max(res.meta['wall_seconds_sweep'], 1e-9):.1f} rows/s).")
-    rep.text("Speed = factor applied to the configured region "
-             f"({res.groups[g.speeds[0]].region if g.speeds else ''} at the first speed): every "
-             "observer pole of the region is multiplied by it, so the gains grow with the speed. "
-             "Errors are estimate minus true temperature of the estimated node, over whole data sets "
-             "(start-up included). Settling: after start-up and after each mode switch, the time until "
-             f"the {g.settle_window_s:g} s moving average of the error stays within +-{g.settle_band:g} degC "
-             "until the next switch.")
-
-    # ---------------------------------------------------- recommendation
-    rep.heading("Recommendation")
-    if cfg:
-        rep.text(f"Cheapest configuration meeting RMS <= {g.target_rms:g} degC: {_cfg_text(cfg)} "
-                 f"(worst-case RMS {cfg['rms_worst_c']:.3g} degC over the noise levels).", cls="good")
-        rep.text("Why: " + rec["why"] + ".")
-        for line in rec.get("cheaper", []):
-            rep.text("Cheaper: " + line + ".")
-    else:
-        rep.text(rec.get("why", "no recommendation"), cls="bad")
-    if cfg:
-        for line in error_budget(rows, cfg):
-            rep.text(line)
-    v = res.verification
-    if v:
-        if v.get("skipped"):
-            rep.text("Re-simulation skipped: " + v["skipped"])
-        else:
-            for t in v["tried"]:
-                if "error" in t:
-                    rep.text(f"Re-simulation of {_cfg_text(t['config'])} failed: {t['error']}", cls="bad")
-                    continue
-                rep.text(f"Re-simulated through the generated C (cffi, {t['steps']} steps, fresh data sets, "
-                         f"seed {v['seed']}): {_cfg_text(t['config'])}: RMS by noise "
-                         + ", ".join(f"{k} degC: {x:.3g}" for k, x in t["rms_by_noise"].items())
-                         + f" -> {'meets' if t['meets'] else 'misses'} the target; batch model == C bit for bit: "
-                         f"{'yes' if t['bit_exact'] else 'NO'}.", cls="good" if t["meets"] and t["bit_exact"] else "bad")
-    cs = configs(rows)
-    table = []
-    for nz in g.noise:
-        ok = [c for c in cs if c["certified"] and c["rms_by_noise"].get(str(nz)) is not None
-              and c["rms_by_noise"][str(nz)] <= g.target_rms and c["sat_count"] == 0]
-        if ok:
-            b = min(ok, key=lambda c: (cost_key(c), c["rms_by_noise"][str(nz)]))
-            table.append([f"{nz:g}", _cfg_text(b), b["rms_by_noise"][str(nz)]])
-        else:
-            table.append([f"{nz:g}", "none meets the target", "-"])
-    rep.text("Cheapest configuration per noise level (same rule, one noise level at a time):")
-    rep.table(["noise [degC]", "configuration", "RMS [degC]"], table)
-
-    # ---------------------------------------------------- delta vs shift
-    rep.heading("Delta vs shift realization at low word lengths")
-    rep.text(f"{nom['state_bits']}-bit states, ADC {nom['adc_bits']} bits, noise {nom['noise_c']:g} degC, every "
-             "feasible speed, coefficient word lengths up to 16 bits. The delta form stores F - I (entries of "
-             "order 1 - |z|) instead of F, so where the state coefficients set a row's shift the same word "
-             "resolves the poles near z = 1 much more finely. With one shift per row that is the case for small "
-             "gains (slow observers); for large gains the gain column sets the shift and both forms quantize F alike. "
-             "'Mean row shift' = the rows' average right shift: the coefficients' resolution in bits.")
-    trows = []
-    low_bits = [cb for cb in g.coef_bits if cb <= 16] or [min(g.coef_bits)]
-    for sp in g.speeds:
-        if not res.groups[sp].ok:
-            continue
-        for cb, s, d in delta_vs_shift(res, speed=sp):
-            if cb not in low_bits or s is None or d is None:
-                continue
-            trows.append([f"{sp:g}", str(cb), _fmt(s["certified"]) + " / " + _fmt(d["certified"]),
-                          _fmt(s["shift_mean"], "{:.2f}") + " / " + _fmt(d["shift_mean"], "{:.2f}"),
-                          _fmt(s["pole_disp_max"]), _fmt(d["pole_disp_max"]), _fmt(s["error_bound_c"]),
-                          _fmt(d["error_bound_c"]), _fmt(s["ff_max_c"]), _fmt(d["ff_max_c"]), _fmt(s["rms_c"]),
-                          _fmt(d["rms_c"])])
-    rep.table(["speed", "coef bits", "certified shift / delta", "mean row shift shift / delta",
-               "pole disp. shift", "pole disp. delta", "error bound shift [degC]", "delta",
-               "max |fixed-float| shift [degC]", "delta", "RMS shift [degC]", "delta"], trows)
-
-    # ---------------------------------------------------- error vs bits
-    rep.heading("Error vs coefficient word length, per observer speed")
-    fig, axs = plt.subplots(1, len(g.realizations), figsize=(6.2 * len(g.realizations), 4.2), squeeze=False,
-                            sharey=True)
-    cmap = plt.get_cmap("viridis")
-    for ax, real in zip(axs[0], g.realizations):
-        for i, s in enumerate(g.speeds):
-            rs = sorted(_rows(res, speed=s, realization=real, state_bits=nom["state_bits"],
-                              adc_bits=nom["adc_bits"], noise_c=nom["noise_c"]), key=lambda r: r["coef_bits"])
-            col = cmap(i / max(1, len(g.speeds) - 1))
-            xs = [r["coef_bits"] for r in rs if r["rms_c"] is not None]
-            ys = [r["rms_c"] for r in rs if r["rms_c"] is not None]
-            if xs:
-                ax.plot(xs, ys, "-", color=col, label=f"speed {s:g}")
-            for r in rs:
-                if r["rms_c"] is not None:
-                    ax.plot(r["coef_bits"], r["rms_c"], "o" if r["certified"] else "x", color=col,
-                            mfc=col if r["certified"] else "none", ms=6)
-        ax.axhline(g.target_rms, color="r", ls="--", lw=1, label=f"target {g.target_rms:g}")
-        ax.set_yscale("log")
-        ax.set_xlabel("coefficient word length [bits]")
-        ax.set_title(f"{real} realization")
-        ax.grid(True, which="both", alpha=0.3)
-    axs[0][0].set_ylabel("RMS estimation error [degC]")
-    axs[0][0].legend(fontsize=8)
-    rep.figure(fig, f"RMS error vs true temperature ({nom['state_bits']}-bit states, noise {nom['noise_c']:g} "
-                    f"degC, ADC {nom['adc_bits']} bits); o certified, x not certified")
-
-    fig, axs = plt.subplots(1, len(g.realizations), figsize=(6.2 * len(g.realizations), 4.0), squeeze=False,
-                            sharey=True)
-    for ax, real in zip(axs[0], g.realizations):
-        for i, s in enumerate(g.speeds):
-            rs = sorted(_rows(res, speed=s, realization=real, state_bits=nom["state_bits"],
-                              adc_bits=nom["adc_bits"], noise_c=nom["noise_c"]), key=lambda r: r["coef_bits"])
-            rs = [r for r in rs if r["ff_max_c"] is not None]
-            if rs:
-                ax.plot([r["coef_bits"] for r in rs], [max(r["ff_max_c"], 1e-9) for r in rs], "o-",
-                        color=cmap(i / max(1, len(g.speeds) - 1)), label=f"speed {s:g}")
-        ax.set_yscale("log")
-        ax.set_xlabel("coefficient word length [bits]")
-        ax.set_title(f"{real}: max |fixed - float|")
-        ax.grid(True, which="both", alpha=0.3)
-    axs[0][0].set_ylabel("degC")
-    axs[0][0].legend(fontsize=8)
-    rep.figure(fig, "Fixed-point vs float64 observer (same data): the quantization's own error")
-
-    # ---------------------------------------------------- Pareto
-    rep.heading("Pareto front: error vs bits")
-    cert = [c for c in cs if c["certified"] and c["rms_worst_c"] is not None and c["sat_count"] == 0]
-    fig, ax = plt.subplots(figsize=(7.5, 4.5))
-    if cert:
-        xs = np.array([c["coef_bits"] + 0.15 * (c["state_bits"] - 24) / 8 for c in cert])
-        ys = np.array([c["rms_worst_c"] for c in cert])
-        sc = ax.scatter(xs, ys, c=[c["state_bits"] for c in cert], cmap="plasma", s=18, alpha=0.7)
-        fig.colorbar(sc, ax=ax, label="state bits")
-        front = pareto(cert, lambda c: c["coef_bits"] + c["state_bits"] / 1000.0, lambda c: c["rms_worst_c"])
-        ax.step([c["coef_bits"] for c in front], [c["rms_worst_c"] for c in front], "k-", where="post",
-                lw=1.5, label="Pareto front")
-        for t, c in enumerate(front):      # readable: full words, alternating above / below the step
-            ax.annotate(f"{c['realization']}, speed {c['speed']:g}, {c['state_bits']}-bit states",
-                        (c["coef_bits"], c["rms_worst_c"]), fontsize=8, xytext=(4, 8 if t % 2 == 0 else -12),
-                        textcoords="offset points",
-                        bbox=dict(boxstyle="round,pad=0.15", fc="white", ec="none", alpha=0.8))
-    ax.axhline(g.target_rms, color="r", ls="--", lw=1, label="target")
-    if cfg:
-        ax.plot(cfg["coef_bits"], cfg["rms_worst_c"], "r*", ms=14, label="recommendation")
-    ax.set_yscale("log")
-    ax.set_xlabel("coefficient word length [bits]")
-    ax.set_ylabel("worst-case RMS error [degC]")
-    ax.legend(fontsize=8)
-    ax.grid(True, which="both", alpha=0.3)
-    rep.figure(fig, "Certified, saturation-free configurations (worst case over the noise levels); "
-                    "front labels: realization, observer speed, state word length")
-    if any(c.get("instr_per_step") for c in cert):
-        fig, ax = plt.subplots(figsize=(7.5, 4.0))
-        cc = [c for c in cert if c.get("instr_per_step")]
-        ax.scatter([c["instr_per_step"] for c in cc], [c["rms_worst_c"] for c in cc], s=18)
-        ax.set_xlabel(f"instructions per step ({g.cpu})")
-        ax.set_ylabel("worst-case RMS error [degC]")
-        ax.set_yscale("log")
-        rep.figure(fig, "Error vs instructions per step")
-    else:
-        rep.text("Error vs instructions per step: not measured ("
-                 + ("no --cpu given" if not g.cpu else
-                    f"no point could be cross-built and emulated for {g.cpu}") + ").")
-
-    # ---------------------------------------------------- pole maps
-    rep.heading("Pole maps: region boundary, float and quantized poles")
-    low = None
-    for cb, s, d in delta_vs_shift(res):
-        if s and d and d["certified"] and not s["certified"]:
-            low = cb
-            break
-    if low is None:
-        low = min(g.coef_bits)
-    pm_speed, pm_sb = nom["speed"], nom["state_bits"]
-    if cfg:            # drawn at the recommended point (issue 12)
-        low, pm_speed, pm_sb = cfg["coef_bits"], cfg["speed"], cfg["state_bits"]
-    grp = res.groups.get(pm_speed)
-    if grp is not None and grp.ok:
-        Ts = mdl.Ts
-        panels = []
-        bnd = grp.design.region.boundary_points(400)
-        zb = grp.design.z_region.boundary_points(400)
-        for real in g.realizations:
-            pt = next((p for p in res.points if p["speed"] == pm_speed and p["realization"] == real
-                       and p["coef_bits"] == low and p["state_bits"] == pm_sb and "poles_hat" in p), None)
-            if pt is None:
-                continue
-            zf = np.array([complex(*z) for mode in pt["poles_float"] for z in mode])
-            zh = np.array([complex(*z) for mode in pt["poles_hat"] for z in mode])
-            with np.errstate(divide="ignore", invalid="ignore"):
-                mark = " - recommended" if cfg and real == cfg["realization"] else ""
-                panels.append((f"{real}, {low}-bit coefficients, speed {pm_speed:g} ({pt['status']}){mark}",
-                               [("configured s-region", bnd), ("z-region used, mapped log(z)/Ts", np.log(zb) / Ts)],
-                               [("float poles", np.log(zf.astype(complex)) / Ts, "o"),
-                                ("quantized poles", np.log(zh.astype(complex)) / Ts, "x")]))
-        if panels:
-            fig = _report.pole_map_figure(panels, xlabel="Re s = Re log(z)/Ts [rad/s]",
-                                          ylabel="Im s [rad/s]")
-            rep.figure(fig, f"Speed {nom['speed']:g}: closed-loop observer poles of all modes mapped to the s-plane "
-                            f"(s = log(z)/Ts), at {low} coefficient bits. A quantized pole at Re s > 0 is unstable.")
-    # ---------------------------------------------------- traces (Figs 12-14)
-    rep.heading("Estimation traces: high, low and balanced gain (paper Figs. 12-14)")
-    fig = _trace_figure(res, nom)
-    if fig is not None:
-        rep.figure(fig, "High gain passes the sensor noise (and quantization) through, low gain lags behind the "
-                        "model error after switches and start-up; balanced: the speed with the lowest RMS error")
-
-    # ---------------------------------------------------- roundoff
-    rep.heading("Roundoff noise: predicted (Mullis-Roberts) vs measured")
-    rep.text("Predicted: " + res.meta["gramian"] + ". Measured: RMS of (fixed-point estimate - float64 run "
-             "of the same quantized coefficients on the same integer inputs) after the error recursion's "
-             "transient, so coefficient quantization cancels and only the rounding remains. The model assumes "
-             "white rounding errors; that needs the sensor noise to move every state by at least about one "
-             "LSB per step (dither = min over states of |L_i| sigma_y / LSB_i >= "
-             f"{DITHER_MIN:g}, sigma_y including the ADC's LSB^2/12). Below that the states lock between "
-             "rounding levels (a dead band) and the model underestimates: see the right panel. Claim (stated "
-             f"and tested): measured/predicted within a factor {ROUNDOFF_FACTOR:g} on every certified, "
-             f"saturation-free row with dither >= {DITHER_MIN:g}.")
-    pr = [r for r in rows if r["roundoff_pred_c"] is not None and r["roundoff_meas_c"] is not None
-          and r["roundoff_meas_c"] > 0]
-    if pr:
-        fig, (ax, ax2) = plt.subplots(1, 2, figsize=(12.5, 5.0))
-        xs = np.array([r["roundoff_pred_c"] for r in pr])
-        ys = np.array([r["roundoff_meas_c"] for r in pr])
-        cols = np.array([r["state_bits"] for r in pr])
-        mk = np.array([r["certified"] for r in pr])
-        dith = np.array([r["dither"] if r["dither"] is not None else np.nan for r in pr])
-        sc = ax.scatter(xs[mk], ys[mk], c=cols[mk], cmap="plasma", vmin=min(g.state_bits),
-                        vmax=max(g.state_bits), s=16, label="certified")
-        ax.scatter(xs[~mk], ys[~mk], c=cols[~mk], cmap="plasma", vmin=min(g.state_bits),
-                   vmax=max(g.state_bits), s=22, marker="x", label="uncertified")
-        fig.colorbar(sc, ax=ax, label="state bits")
-        lim = [min(xs.min(), ys.min()) / 2, max(xs.max(), ys.max()) * 2]
-        ax.plot(lim, lim, "k-", lw=1)
-        ax.plot(lim, [v * ROUNDOFF_FACTOR for v in lim], "k:", lw=1)
-        ax.plot(lim, [v / ROUNDOFF_FACTOR for v in lim], "k:", lw=1)
-        ax.set_xscale("log")
-        ax.set_yscale("log")
-        ax.set_xlabel("predicted roundoff std [degC]")
-        ax.set_ylabel("measured roundoff RMS [degC]")
-        ax.set_title("each dot a row; dotted: factor %g" % ROUNDOFF_FACTOR, fontsize=10)
-        ax.legend(fontsize=8)
-        ax.grid(True, which="both", alpha=0.3)
-        ok = np.isfinite(dith) & (dith > 0)
-        ax2.scatter(dith[ok & mk], (ys / xs)[ok & mk], c=cols[ok & mk], cmap="plasma", vmin=min(g.state_bits),
-                    vmax=max(g.state_bits), s=16)
-        ax2.axvline(DITHER_MIN, color="r", ls="--", lw=1, label=f"dither = {DITHER_MIN:g}")
-        ax2.axhspan(1 / ROUNDOFF_FACTOR, ROUNDOFF_FACTOR, color="g", alpha=0.1, label=f"factor {ROUNDOFF_FACTOR:g}")
-        ax2.set_xscale("log")
-        ax2.set_yscale("log")
-        ax2.set_xlabel("dither: min_i |L_i| sigma_y / LSB_i")
-        ax2.set_ylabel("measured / predicted")
-        ax2.set_title("certified rows", fontsize=10)
-        ax2.legend(fontsize=8)
-        ax2.grid(True, which="both", alpha=0.3)
-        fig.tight_layout()
-        rep.figure(fig, "Roundoff noise of the estimate: Mullis-Roberts prediction vs measurement")
-        rat = roundoff_agreement(res)
-        rep.text(f"Rows where the model applies ({rat['n']}): measured/predicted median {_fmt(rat['median'])}, "
-                 f"range [{_fmt(rat['min'])}, {_fmt(rat['max'])}]; within the factor {ROUNDOFF_FACTOR:g}: "
-                 f"{rat['within']} of {rat['n']}.", cls="good" if rat["n"] and rat["within"] == rat["n"] else None)
-        by_sb = []
-        for sb in g.state_bits:
-            rr = [r for r in pr if r["state_bits"] == sb and r["certified"]]
-            if rr:
-                by_sb.append([str(sb), float(np.median([r["roundoff_pred_c"] for r in rr])),
-                              float(np.median([r["roundoff_meas_c"] for r in rr])),
-                              float(np.median([r["dither"] for r in rr if r["dither"] is not None]))])
-        rep.table(["state bits", "median predicted [degC]", "median measured [degC]", "median dither"], by_sb)
-
-    # ---------------------------------------------------- table
-    rep.heading("Best configuration per coefficient word length")
-    tb = []
-    for cb in g.coef_bits:
-        cc = [c for c in cs if c["coef_bits"] == cb and c["certified"] and c["rms_worst_c"] is not None]
-        if cc:
-            b = min(cc, key=lambda c: (c["rms_worst_c"], cost_key(c)))
-            r0 = max((r for r in rows if r["point"] == b["point"] and r["adc_bits"] == b["adc_bits"]),
-                     key=lambda r: r["noise_c"])
-            tb.append([str(cb), _cfg_text(b), b["rms_worst_c"],
-                       f"{_fmt(r0['settle_mean_s'])} / {_fmt(r0['settle_max_s'])}", _fmt(r0["unsettled"]),
-                       _fmt(r0["log_rms_c"]), "yes" if meets(b, g.target_rms) else "no"])
-        else:
-            c0 = next((c for c in cs if c["coef_bits"] == cb), None)
-            tb.append([str(cb), "none certified" + (f" ({_short(c0['reason'], 90)})" if c0 and c0["reason"] else ""),
-                       "-", "-", "-", "-", "no"])
-    rep.table(["coef bits", "best certified configuration", "worst-case RMS [degC]", "settling mean / max [s]",
-               "unsettled segments", "log RMS [degC]", "meets target"], tb)
-    rep.text("Settling and log columns: the row of that configuration at the largest noise level. Log RMS: "
-             "the recorded logs given with --data (real data: model error included; '-' without logs or truth).")
-    allr = [r for r in rows if r["overflow_count"] is not None]
-    sat = [r for r in allr if r["sat_count"]]
-    cert = [r for r in allr if r["certified"]]
-    rep.text(f"Checks: accumulators above their proven int64 bound: {sum(r['overflow_count'] for r in allr)} "
-             f"(every row); rows with state saturations: {len(sat)} (certified: "
-             f"{sum(1 for r in sat if r['certified'])}); certified rows whose measured max |fixed - float| "
-             f"exceeds the certified error bound: "
-             f"{sum(1 for r in cert if r['ff_max_c'] is not None and r['ff_max_c'] > r['error_bound_c'])} "
-             f"of {len(cert)}.")
-    fails = [grp for grp in res.groups.values() if not grp.ok]
-    for grp in fails:
-        rep.text(f"Speed {grp.speed:g} ({grp.region}): infeasible: {grp.error}", cls="bad")
-    rep.text("Every row is in results.csv / results.json (pole lists and state formats per point in "
-             "results.json).")
-    return rep.html()
-
-
-def roundoff_agreement(res: SweepResult) -> dict:
-    """Measured/predicted roundoff ratios on the rows where the white-noise
-    model applies: certified, no saturation, sensor noise > 0 and dither >=
-    :data:`DITHER_MIN`."""
-    rs = [r for r in res.rows if r["certified"] and r["sat_count"] == 0 and r["noise_c"] > 0
-          and r["roundoff_ratio"] is not None and r["dither"] is not None and r["dither"] >= DITHER_MIN]
-    rat = np.array([r["roundoff_ratio"] for r in rs])
-    if not rs:
-        return {"n": 0, "median": None, "min": None, "max": None, "within": 0}
-    return {"n": len(rs), "median": float(np.median(rat)), "min": float(rat.min()), "max": float(rat.max()),
-            "within": int(np.sum((rat <= ROUNDOFF_FACTOR) & (rat >= 1 / ROUNDOFF_FACTOR)))}
-
-
-def pareto(items: list, cost, err) -> list:
-    """Non-dominated items (lower cost and lower error are better), sorted by
-    cost."""
-    out, best = [], math.inf
-    for it in sorted(items, key=lambda c: (cost(c), err(c))):
-        if err(it) < best:
-            out.append(it)
-            best = err(it)
-    return out
-
-
-def trace_picks(res: SweepResult) -> tuple:
-    """Speeds and word lengths of the three traces (paper Figs 12-14): the
-    fastest feasible speed (high gain), the slowest (low gain) and the one
-    with the lowest RMS (balanced) at the nominal condition, all with the
-    recommended word lengths and realization (else the grid's largest and
-    delta), so the gain alone differs."""
-    g = res.grid
-    nom = _nominal(res)
-    feas = [s for s in g.speeds if res.groups[s].ok]
-    rec = (res.recommendation or {}).get("config") or {}
-    real = rec.get("realization", "delta" if "delta" in g.realizations else g.realizations[0])
-    # the recommended word lengths (issue 12), else the grid's largest
-    cb, sb = rec.get("coef_bits", max(g.coef_bits)), rec.get("state_bits", max(g.state_bits))
-    rms = {}
-    for s in feas:
-        rs = _rows(res, speed=s, realization=real, coef_bits=cb, state_bits=sb, adc_bits=nom["adc_bits"],
-                   noise_c=nom["noise_c"])
-        if rs and rs[0]["rms_c"] is not None:
-            rms[s] = rs[0]["rms_c"]
-    if not feas:
-        return (), real, cb, sb
-    bal = min(rms, key=rms.get) if rms else feas[len(feas) // 2]
-    return (("high gain", max(feas)), ("low gain", min(feas)), ("balanced", bal)), real, cb, sb
-
-
-def _trace_figure(res: SweepResult, nom: dict):
-    """Figs 12-14 (see :func:`trace_picks`) on the first simulated data set
-    at the nominal noise and ADC: temperatures (left) and errors (right)."""
-    import matplotlib.pyplot as plt
-
-    from ..core import spec as _spec
-
-    g = res.grid
-    picks, real, cb, sb = trace_picks(res)
-    if not picks or res.traj is None:
-        return None
-    ci = g.conditions().index((nom["noise_c"], nom["adc_bits"]))
-    bsel = [b for b in range(res.traj.B) if res.traj.kind[b] == "sim" and res.traj.cond[b] == ci
-            and res.traj.dataset[b] == 0]
-    if not bsel:
-        return None
-    tr = res.traj.select(bsel)
-    spec = _spec.parse(res.spec_text, res.spec_name)
-    fig, axs = plt.subplots(3, 2, figsize=(13, 9.5), sharex=True, gridspec_kw={"width_ratios": [3, 2]})
-    L = int(tr.length[0])
-    t = np.arange(L) * res.model.Ts
-    sw = np.flatnonzero(np.diff(tr.modes[0, :L]) != 0) + 1
-    errs = []
-    for (label, s), (ax, ax2) in zip(picks, axs):
-        r, why = quantize_point(spec, res.groups[s], real, cb, sb)
-        if r is None:
-            ax.set_title(f"{label}: speed {s:g}: {why}")
-            continue
-        w, y0 = int_inputs(r.quantized, tr)
-        run = simulate_batch([r.quantized], tr.modes, w, y0)
-        est = np.ldexp(run.est[0, 0, :L].astype(float), -r.quantized.f_T)
-        err = est - tr.theta[0, :L]
-        errs.append(err)
-        ax.plot(t, tr.y[0, :L], color="0.6", lw=0.6, label="sensor y (lagged, noisy)")
-        ax.plot(t, tr.theta[0, :L], "k-", lw=1.3, label="true theta_1")
-        ax.plot(t, est, "C0-", lw=0.8, label="estimate")
-        ax2.plot(t, tr.y[0, :L] - tr.theta[0, :L], color="0.85", lw=0.4, label="sensor - true", zorder=1)
-        ax2.plot(t, err, "C0-", lw=0.7, label="estimate - true")
-        for k in sw:
-            ax.axvline(t[k], color="C3", lw=0.5, alpha=0.4)
-            ax2.axvline(t[k], color="C3", lw=0.5, alpha=0.4)
-        ax.set_ylabel("degC")
-        ax.set_title(f"{label}: speed {s:g} (max |L| = {np.max(np.abs(res.groups[s].design.L)):.3g})",
-                     fontsize=10, loc="left")
-        ax2.set_title(f"error: RMS {np.sqrt(np.mean(err ** 2)):.3g}, max {np.max(np.abs(err)):.3g} degC",
-                      fontsize=10, loc="left")
-        ax.grid(True, alpha=0.3)
-        ax2.grid(True, alpha=0.3)
-    if errs:
-        lim = max(3 * max(float(np.sqrt(np.mean(e ** 2))) for e in errs), 0.5)
-        for _, ax2 in axs:
-            ax2.set_ylim(-lim, lim)
-    axs[0][0].legend(fontsize=8, loc="lower right")
-    axs[0][1].legend(fontsize=8, loc="lower right")
-    axs[-1][0].set_xlabel("time [s] (red: mode switches)")
-    axs[-1][1].set_xlabel("time [s]")
-    fig.suptitle(f"{real}, {cb}-bit coefficients, {sb}-bit states, noise {nom['noise_c']:g} degC, ADC "
-                 f"{nom['adc_bits']} bits, data set {tr.name[0]}", fontsize=10)
-    fig.tight_layout()
-    return fig
-
-
-# =================================================================== CLI
-def summary_table(res: SweepResult):
-    """A rich Table: best configuration per coefficient word length + the
-    recommendation."""
-    from rich.table import Table
-
-    g = res.grid
-    cs = configs(res.rows)
-    t = Table(title=f"sweep {res.spec_name}: {res.meta['points']} points, {res.meta['rows']} rows, "
-                    f"{res.meta['wall_seconds']:.1f} s ({res.meta['executor']})")
-    for h in ("coef bits", "certified", "best configuration", "worst RMS [degC]", "meets"):
-        t.add_column(h)
-    for cb in g.coef_bits:
-        cc = [c for c in cs if c["coef_bits"] == cb]
-        cert = [c for c in cc if c["certified"] and c["rms_worst_c"] is not None]
-        if cert:
-            b = min(cert, key=lambda c: (c["rms_worst_c"], cost_key(c)))
-            t.add_row(str(cb), f"{len(cert)}/{len(cc)}", _cfg_short(b), f"{b['rms_worst_c']:.3g}",
-                      "yes" if meets(b, g.target_rms) else "no")
-        else:
-            t.add_row(str(cb), f"0/{len(cc)}", "-", "-", "no")
-    return t
-
-
-def cli_sweep(args) -> int:
-    """``pydesign sweep``: see :mod:`pydesign.studies.sweep`."""
-    from rich.console import Console
-
-    grid = Grid(
-        coef_bits=parse_list(args.coef_bits, int, "coef-bits"),
-        state_bits=parse_list(args.state_bits, int, "state-bits"),
-        speeds=parse_list(args.speeds, float, "speeds"),
-        realizations=tuple(x.strip() for x in args.realizations.split(",") if x.strip()),
-        noise=parse_list(args.noise, float, "noise"),
-        adc_bits=parse_list(args.adc_bits, int, "adc-bits"),
-        datasets=args.datasets, steps=args.steps, mismatch=args.mismatch, seed=args.seed,
-        target_rms=args.target_rms, settle_band=args.settle_band, settle_window_s=args.settle_window,
-        chunk=args.chunk, cpu=args.cpu,
-    ).validate()
-    out = Path(args.out).absolute()
-    if out.exists() and (not out.is_dir() or (any(out.iterdir()) and not (out / "results.json").is_file())):
-        raise DesignError(f"{out} exists and is not a sweep output folder; refusing to replace it")
-    err = Console(stderr=True)
-    res = run_sweep(args.config, grid, data=args.data or (), scheduler=args.scheduler, workers=args.workers,
-                    progress=not args.no_progress, verify=not args.no_verify, console=err)
-    write_outputs(res, out)
-    con = Console()
-    con.print(summary_table(res))
-    rec = res.recommendation or {}
-    if rec.get("config"):
-        c = rec["config"]
-        cost = ""
-        if c.get("instr_per_step") is not None:
-            cost = (f"; {grid.cpu}: {c['instr_per_step']:.0f} instructions/step in range, worst "
-                    f"{c.get('instr_max')} (saturating path included), <= {c.get('cycles_max')} cycles, "
-                    f"flash {c.get('flash_linked')} B, state RAM {c.get('state_bytes')} B")
-        con.print(f"recommendation: {_cfg_text(c)}: worst-case RMS {c['rms_worst_c']:.3g} degC "
-                  f"<= target {grid.target_rms:g}{cost}", soft_wrap=True)
-        con.print(f"generate it : pydesign generate {out}/recommended.toml --out <dir>", soft_wrap=True,
-                  markup=False)
-        for line in rec.get("error_budget", []):
-            con.print(line, soft_wrap=True, markup=False)
-    else:
-        con.print(f"recommendation: none ({rec.get('why', '')})")
-    v = res.verification or {}
-    if v.get("tried") and "error" not in v["tried"][-1]:
-        t = v["tried"][-1]
-        con.print(f"re-simulated through the generated C on fresh data: worst RMS {t['rms_worst_c']:.3g} degC "
-                  f"({'meets' if t['meets'] else 'MISSES'} the target), bit-exact {t['bit_exact']}")
-    con.print(f"wrote {out}/report.html, results.csv, results.json")
-    return 0
