@@ -294,7 +294,7 @@ def make_parser() -> argparse.ArgumentParser:
                    help="cortex-m0plus | cortex-m3 | cortex-m4 | cortex-m4f (FPU, for --backend float32)")
     t.add_argument("--pil-steps", type=int, default=0,
                    help="also check target == host C == Python model on this many random steps")
-    t.set_defaults(fn=_lazy("verify.target", "cli_target_report"))
+    t.set_defaults(fn=_lazy("verify.target.target_report", "cli_target_report"))
     w = sub.add_parser("sweep", help="quantization / observer-speed sweep: certified, measured, HTML report")
     w.add_argument("config", help="design file (TOML)")
     w.add_argument("--out", required=True, help="output folder: report.html, results.csv, results.json")
