@@ -294,7 +294,7 @@ def make_parser() -> argparse.ArgumentParser:
                    help="cortex-m0plus | cortex-m3 | cortex-m4 | cortex-m4f (FPU, for --backend float32)")
     t.add_argument("--pil-steps", type=int, default=0,
                    help="also check target == host C == Python model on this many random steps")
-    t.set_defaults(fn=_lazy("verify.target", "cli_target_report"))
+    t.set_defaults(fn=_lazy("verify.target.target_report", "cli_target_report"))
     w = sub.add_parser("sweep", help="quantization / observer-speed sweep: certified, measured, HTML report")
     w.add_argument("config", help="design file (TOML)")
     w.add_argument("--out", required=True, help="output folder: report.html, results.csv, results.json")
@@ -318,7 +318,7 @@ def make_parser() -> argparse.ArgumentParser:
     w.add_argument("--cpu", help="Cortex-M target for code size / instructions per step (pydesign.verify.target)")
     w.add_argument("--no-verify", action="store_true", help="skip re-simulating the recommendation in C")
     w.add_argument("--no-progress", action="store_true", help="no progress bar")
-    w.set_defaults(fn=_lazy("studies.sweep", "cli_sweep"))
+    w.set_defaults(fn=_lazy("studies.sweep.command", "cli_sweep"))
     pa = sub.add_parser("paper", help="the paper's experiments: toy problem, Table I on data")
     psub = pa.add_subparsers(dest="paper_cmd", required=True, parser_class=_Parser)
     pt = psub.add_parser("toy", help="section III-A: model-based vs model-free (Figs. 5, 8, 9)")
