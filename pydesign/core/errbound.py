@@ -216,26 +216,11 @@ class _AugEllipsoid:
     def verify(self, lam: float, Q: np.ndarray, mu: np.ndarray) -> np.ndarray | None:
         """Independent ``eigvalsh`` check (the A'QA form); the bound on
         ``|r' z|`` per output row, or None."""
-        Qv = (Q + Q.T) / 2 * (1 - 1e-7)
-        muv = np.maximum(mu, 0) * (1 + 1e-6) + 1e-14
-        if not (np.all(np.isfinite(Qv)) and np.all(np.isfinite(muv)) and np.linalg.eigvalsh(Qv).min() > 0):
+        from .quantize import checked_invariant_ellipsoid
+
+        Qv = checked_invariant_ellipsoid(self.At, self.H, self.z0, lam, Q, mu, mu_floor=1e-14)
+        if Qv is None:
             return None
-        total = float(np.max(muv.sum(axis=1)))
-        if lam + total > 1:
-            t = (1 - lam) / total * (1 - 1e-9)
-            if not t > 0.5:
-                return None
-            Qv, muv = Qv * t, muv * t
-        if any(float(z @ Qv @ z) > 1 for z in self.z0):
-            return None
-        for k in range(self.M):
-            Ak, Hk = self.At[k], self.H[k]
-            if lam + muv[k].sum() > 1:
-                return None
-            blk = np.block([[Ak.T @ Qv @ Ak - lam * Qv, Ak.T @ Qv @ Hk],
-                            [Hk.T @ Qv @ Ak, Hk.T @ Qv @ Hk - np.diag(muv[k])]])
-            if np.linalg.eigvalsh((blk + blk.T) / 2).max() > 0:
-                return None
         Qi = np.linalg.inv(Qv)
         r = np.sqrt(np.einsum("in,nm,im->i", self.R, Qi, self.R)) * (1 + 1e-9)
         return r if np.all(np.isfinite(r)) else None

@@ -188,6 +188,45 @@ def _power_block(Fk: np.ndarray, B: int = 64) -> tuple[np.ndarray, np.ndarray]:
     return np.array(pows), pows[-1] @ Fk
 
 
+def checked_invariant_ellipsoid(A: np.ndarray, H: np.ndarray, z0, lam: float, Q: np.ndarray,
+                                mu: np.ndarray, mu_floor: float) -> np.ndarray | None:
+    """Independent ``eigvalsh`` check that ``{z : z' Q z <= 1}`` is invariant
+    for ``z+ = A_k z + H_k w`` under every mode ``k`` and every ``w`` with
+    ``|w_j| <= 1`` (S-procedure multipliers ``mu[k]``, decay ``lam``) and
+    holds the start points ``z0``; one owner for the state bounds here and
+    the error-system bound (``errbound``).
+
+    A (M, n, n), H (M, n, d), z0 iterable of (n,), Q (n, n), mu (M, d): the
+    solver's answer, never trusted: a hair of slack is removed by shrinking
+    Q (a larger, still checked ellipsoid) and inflating mu by ``mu_floor``.
+    Returns the checked Q (n, n), or None if the check fails."""
+    Qv = (Q + Q.T) / 2 * (1 - 1e-7)
+    muv = np.maximum(mu, 0) * (1 + 1e-6) + mu_floor
+    if not (np.all(np.isfinite(Qv)) and np.all(np.isfinite(muv))
+            and np.linalg.eigvalsh(Qv).min() > 0):
+        return None
+    # The LMIs are homogeneous in (Q, mu): scaling both by t < 1 keeps
+    # them and turns a solver-tolerance excess of lam + sum(mu) over 1
+    # into a slightly larger ellipsoid (the start stays inside).
+    total = float(np.max(muv.sum(axis=1)))
+    if lam + total > 1:
+        t = (1 - lam) / total * (1 - 1e-9)
+        if not t > 0.5:
+            return None
+        Qv, muv = Qv * t, muv * t
+    if any(float(z @ Qv @ z) > 1 for z in z0):
+        return None
+    for k in range(len(A)):
+        Ak, Hk = A[k], H[k]
+        if lam + muv[k].sum() > 1:
+            return None
+        blk = np.block([[Ak.T @ Qv @ Ak - lam * Qv, Ak.T @ Qv @ Hk],
+                        [Hk.T @ Qv @ Ak, Hk.T @ Qv @ Hk - np.diag(muv[k])]])
+        if np.linalg.eigvalsh((blk + blk.T) / 2).max() > 0:
+            return None
+    return Qv
+
+
 class _EllipsoidSDP:
     """Invariant-ellipsoid SDP for one centre ``xc``, compiled once (cvxpy
     parameters ``1 - lam`` and the objective weights); every solution is
@@ -261,30 +300,9 @@ class _EllipsoidSDP:
         """Independent check of ``(lam, Q, mu)`` with ``eigvalsh`` (the F'QF
         form, not the solver's); a hair of slack is removed by shrinking Q
         (a larger, still checked ellipsoid) and inflating mu."""
-        Qv = (Q + Q.T) / 2 * (1 - 1e-7)
-        muv = np.maximum(mu, 0) * (1 + 1e-6) + 1e-12
-        if not (np.all(np.isfinite(Qv)) and np.all(np.isfinite(muv))
-                and np.linalg.eigvalsh(Qv).min() > 0):
+        Qv = checked_invariant_ellipsoid(self.Ft, self.H, self.z0, lam, Q, mu, mu_floor=1e-12)
+        if Qv is None:
             return None
-        # The LMIs are homogeneous in (Q, mu): scaling both by t < 1 keeps
-        # them and turns a solver-tolerance excess of lam + sum(mu) over 1
-        # into a slightly larger ellipsoid (the start stays inside).
-        total = float(np.max(muv.sum(axis=1)))
-        if lam + total > 1:
-            t = (1 - lam) / total * (1 - 1e-9)
-            if not t > 0.5:
-                return None
-            Qv, muv = Qv * t, muv * t
-        if any(float(z @ Qv @ z) > 1 for z in self.z0):
-            return None
-        for k in range(self.M):
-            Fk, Hk = self.Ft[k], self.H[k]
-            if lam + muv[k].sum() > 1:
-                return None
-            blk = np.block([[Fk.T @ Qv @ Fk - lam * Qv, Fk.T @ Qv @ Hk],
-                            [Hk.T @ Qv @ Fk, Hk.T @ Qv @ Hk - np.diag(muv[k])]])
-            if np.linalg.eigvalsh((blk + blk.T) / 2).max() > 0:
-                return None
         r = np.sqrt(np.diag(np.linalg.inv(Qv))) * self.s * (1 + 1e-9)
         if not np.all(np.isfinite(r)):
             return None
