@@ -33,6 +33,7 @@ import rel_common as rc  # noqa: E402
 
 def sanitizer_suite(steps: int, work: Path):
     import test_rel_sanitizers as ts
+    from pydesign.codegen import artifact
     from pydesign.verify import check
 
     total, findings, builds = 0, 0, 0
@@ -41,7 +42,7 @@ def sanitizer_suite(steps: int, work: Path):
         cfg, fp = ts.CONFIGS[name]
         out = work / f"san_{name}"
         rc.generate(rc.EXAMPLES / cfg, out, **fp)
-        trajs = check.random_trajectories(rc.design_doc(out), steps, seed=6)
+        trajs = check.random_trajectories(artifact.load(out), steps, seed=6)
         trajs.append(rc.data_trajectory(out, rc.EXAMPLES / "data" / "public_set3.csv"))
         for b in ts.BUILDS:
             cc, defines = ts.BUILDS[b]

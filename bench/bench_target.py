@@ -58,11 +58,11 @@ def measure(folder: Path, cpu: str, work: Path, extra=(), opt="-O2") -> dict:
     rep = target.size_report(tb, measure_stack=False)
     pil = target.PilObserver(tb)
     real = None if tb.backend == "fixed" else pil.dtype.type
-    y0, modes, u, y = target.cost_trajectory(tb.doc, STEPS, real=real)
+    y0, modes, u, y = target.cost_trajectory(tb.artifact, STEPS, real=real)
     c = pil.step_cost(y0, modes, u, y)
     mx, cmx = int(c.insns.max()), int(c.cycles_max.max())
     if tb.backend == "fixed":          # the saturating path too: the max is the worst case (issue 12)
-        sc = pil.step_cost(*target.saturating_trajectory(tb.doc))
+        sc = pil.step_cost(*target.saturating_trajectory(tb.artifact))
         mx, cmx = max(mx, int(sc.insns.max())), max(cmx, int(sc.cycles_max.max()))
     return {"min": int(c.insns.min()), "max": mx, "mean": float(c.insns.mean()),
             "cmin": int(c.cycles_min.min()), "cmax": cmx, "flash": rep.flash,
@@ -111,7 +111,7 @@ def main() -> int:
         res[cb] = r
         folders[cb] = emit.write(r, tmp / f"fixed{cb}", allow_uncertified=True)
         macs[cb] = target.macs_per_step(target.build(folders[cb], "cortex-m4", work_dir=work(),
-                                                     harness=False).doc)
+                                                     harness=False).artifact)
     f32 = emit.write(res[16], tmp / "float32", allow_uncertified=True, backend="float32")
     dbl = emit.write(res[16], tmp / "double", allow_uncertified=True, backend="double")
 

@@ -313,6 +313,7 @@ def evaluate(c: Case, work: Path, check_steps: int = 2000) -> Outcome:
     import time
     import traceback
 
+    from pydesign.codegen import artifact
     from pydesign.verify import check
     from pydesign import cli
 
@@ -348,7 +349,7 @@ def evaluate(c: Case, work: Path, check_steps: int = 2000) -> Outcome:
     if leftovers:
         return Outcome(c.name, c.intent, "FAIL: temporary files left", str(leftovers), time.perf_counter() - t0)
     try:
-        doc = check.load_design(out)
+        doc = artifact.load(out).doc
         if not doc["certificate"]["certified"]:
             return Outcome(c.name, c.intent, "FAIL: emitted uncertified", "", time.perf_counter() - t0)
         check.compile_c([out / doc["files"]["source"]], work / f"{c.name}.o", [out], check.STRICT_FLAGS)

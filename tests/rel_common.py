@@ -8,7 +8,6 @@ Nothing here is imported by pydesign itself.
 from __future__ import annotations
 
 import functools
-import json
 import os
 import re
 import shutil
@@ -95,8 +94,11 @@ def generate(config, out: Path, allow_uncertified: bool = False, **fixed_point):
     return result
 
 
-def design_doc(out: Path) -> dict:
-    return json.loads((Path(out) / "design.json").read_text())
+def design_doc(out: Path):
+    """The folder's design.json as a read-only mapping (validated by ``artifact.load``)."""
+    from pydesign.codegen import artifact
+
+    return artifact.load(out).doc
 
 
 def api_names(doc: dict) -> tuple:

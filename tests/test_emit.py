@@ -19,7 +19,8 @@ from pathlib import Path
 import pytest
 
 from pydesign.codegen import emit
-from pydesign.verify.check import STRICT_FLAGS, compile_c, load_design
+from pydesign.codegen import artifact
+from pydesign.verify.check import STRICT_FLAGS, compile_c
 from pydesign.errors import DesignError
 from pydesign.core.fixedpoint import int_range, to_fixed
 from pydesign.resources import runtime_dir
@@ -237,7 +238,7 @@ def test_emit_refuses_uncertified(tmp_path):
     out = emit.write(res, tmp_path / "out", allow_uncertified=True)
     h = (out / "fuser.h").read_text()
     assert "UNCERTIFIED" in h.split("*/")[0][:1200] and "#define FUSER_CERTIFIED 0" in h
-    assert load_design(out)["certificate"]["certified"] is False
+    assert artifact.load(out).doc["certificate"]["certified"] is False
 
 
 def test_atomic_write(tmp_path, monkeypatch):
@@ -282,7 +283,7 @@ def test_atomic_write(tmp_path, monkeypatch):
 
 
 def test_design_json_contents(emitted):
-    doc = load_design(emitted("phys32"))
+    doc = artifact.load(emitted("phys32")).doc
     assert doc["prefix"] == "fuser" and doc["files"]["source"] == "fuser.c"
     assert [i["name"] for i in doc["inputs"]] == ["lamp", "ambient"]
     assert doc["inputs"][0] == {"name": "lamp", "unit": "W", "frac_bits": 16, "lsb": 2.0 ** -16, "offset": 0,

@@ -21,6 +21,7 @@ import numpy as np
 import pytest
 
 import rel_common as rc
+from pydesign.codegen import artifact
 from pydesign.verify import check
 
 TARGETS = {
@@ -70,7 +71,7 @@ def seed_corpus(doc: dict, folder, n_files: int = 8, seed: int = 3) -> None:
     """A few starting inputs from the check's random trajectories."""
     folder.mkdir(parents=True, exist_ok=True)
     nu = len(doc["inputs"])
-    for i, (y0, modes, u, y) in enumerate(check.random_trajectories(doc, 400 * n_files, seed)[:n_files]):
+    for i, (y0, modes, u, y) in enumerate(check.random_trajectories(artifact.parse(dict(doc)), 400 * n_files, seed)[:n_files]):
         b = [struct.pack("<i", int(y0))]
         for k in range(min(len(modes), 120)):
             b.append(struct.pack("<B", int(modes[k]) & 0xFF))

@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 
 import rel_common as rc
+from pydesign.codegen import artifact
 from pydesign.verify import check
 
 STEPS = 100_000
@@ -48,7 +49,7 @@ def suite(tmp_path_factory):
             out = tmp_path_factory.mktemp(name) / "obs"
             rc.generate(rc.EXAMPLES / cfg, out, **fp)
             doc = rc.design_doc(out)
-            trajs = check.random_trajectories(doc, STEPS, seed=6)
+            trajs = check.random_trajectories(artifact.parse(dict(doc)), STEPS, seed=6)
             trajs.append(rc.data_trajectory(out, rc.EXAMPLES / "data" / "public_set3.csv"))
             cache[name] = (out, trajs)
         return cache[name]

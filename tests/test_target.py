@@ -19,6 +19,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from pydesign.codegen import artifact
 from pydesign.verify import check, target
 from pydesign.codegen import emit
 from pydesign.core import fixedpoint as fx
@@ -120,7 +121,7 @@ def test_cross_build_fixed_has_no_soft_float(built, cpu, name):
     assert set(rep.externals) <= {"__aeabi_lmul", "__aeabi_llsl", "__aeabi_llsr", "__aeabi_lasr"}
     assert "__aeabi_lmul" not in rep.externals          # M0+: split multiplies at both word lengths
     assert rep.data == rep.bss == 0 and rep.flash == rep.text + rep.rodata > 0
-    assert rep.state_size == 4 * (len(tb.doc["states"]) + 2)   # int32 x[n], uint32 sat_count, uint8 mode
+    assert rep.state_size == 4 * (tb.artifact.n_states + 2)   # int32 x[n], uint32 sat_count, uint8 mode
     assert rep.stack_step is not None and rep.stack_qualifier == "static"
     assert f"{tb.prefix}_step" in rep.functions and rep.flash_linked >= rep.text + rep.rodata
 
@@ -215,7 +216,7 @@ def test_instruction_counts_exact_and_deterministic(built, cpu):
 
     tb = built("fuser16", cpu)
     pil = target.PilObserver(tb)
-    y0, modes, u, y = target.cost_trajectory(tb.doc, 60)
+    y0, modes, u, y = target.cost_trajectory(tb.artifact, 60)
     a = pil.step_cost(y0, modes, u, y)
     b = pil.step_cost(y0, modes, u, y)
     assert np.array_equal(a.insns, b.insns) and len(a.insns) == 60
@@ -276,8 +277,7 @@ def test_shipped_example_meets_the_m4_goal_on_both_paths(tmp_path):
     lines = target.report(out, "cortex-m4", work_dir=tmp_path / "w")
     text = "\n".join(lines)
     assert "goal       : PASS  Cortex-M4 instr/step" in text, text
-    doc = check.load_design(out)
-    y0, modes, u, y = target.saturating_trajectory(doc)
+    y0, modes, u, y = target.saturating_trajectory(artifact.load(out))
     assert run_fixed(load_quantized(out), y0, modes, u, y).sat_count > len(modes) // 2
 
 
@@ -341,7 +341,7 @@ def test_split_mul_on_host_bit_exact(hosts, folder, name):
     """-DPD_SPLIT_MUL=1 on the host (no emulator needed) == Python model."""
     h = hosts(name, split=True)
     q = load_quantized(folder(name))
-    for y0, modes, u, yv in check.random_trajectories(h.doc, 20_000, seed=3):
+    for y0, modes, u, yv in check.random_trajectories(h.artifact, 20_000, seed=3):
         est, xf, sat, status = h.run(y0, modes, u, yv)
         ref = run_fixed(q, y0, modes, u, yv)
         assert np.array_equal(est, ref.est) and np.array_equal(status, ref.status)
@@ -351,7 +351,7 @@ def test_split_mul_on_host_bit_exact(hosts, folder, name):
 @pytest.mark.parametrize("name", ["phys16", "fuser16", "rand16u", "fuser32", "rand32b", "wide32"])
 def test_split_selftest_under_sanitizers(folder, tmp_path, name):
     out = folder(name)
-    p = check.load_design(out)["prefix"]
+    p = artifact.load(out).prefix
     try:
         exe = compile_c([out / "test" / f"{p}_selftest.c", out / f"{p}.c"], tmp_path / "st", [],
                         STRICT_FLAGS + ["-DPD_SPLIT_MUL=1", "-fsanitize=undefined,address",
@@ -374,8 +374,7 @@ def test_float32_folder_and_host_bit_exact(folder, hosts, tmp_path):
     out = folder("fuser16", "float32")
     files = sorted(str(p.relative_to(out)) for p in out.rglob("*") if p.is_file())
     assert files == ["design.json", "fuser_obs.c", "fuser_obs.h", "test/fuser_obs_selftest.c"]
-    doc = check.load_design(out)
-    assert doc["backend"] == "float32" and "pd_fixed.h" not in (out / "fuser_obs.c").read_text()
+    assert artifact.load(out).backend == "float32" and "pd_fixed.h" not in (out / "fuser_obs.c").read_text()
     c = (out / "fuser_obs.c").read_text()
     assert "static const float fuser_obs_coef" in c and re.search(r"0x1\.[0-9a-f]+p[-+]\d+f", c)
     rep = check.check_real(out, n_random=PIL_STEPS, host=hosts("fuser16", "float32"))
@@ -389,12 +388,12 @@ def test_float32_folder_and_host_bit_exact(folder, hosts, tmp_path):
 def test_float32_reference_is_float32_arithmetic(folder):
     """The reference differs from float64 arithmetic (it really rounds to
     float32) and from a fused multiply-add order."""
-    from pydesign.core.reference import run_real_doc
+    import dataclasses
 
-    doc = check.load_design(folder("fuser16", "float32"))
-    y0, modes, u, y = check.real_trajectories(doc, 2000, seed=5)[0]
-    a = run_real_doc(doc, y0, modes, u, y)
-    d64 = run_real_doc(dict(doc, backend="double"), y0, modes, u, y)
+    art = artifact.load(folder("fuser16", "float32"))
+    y0, modes, u, y = check.real_trajectories(art, 2000, seed=5)[0]
+    a = check.reference_real(art)(y0, modes, u, y)
+    d64 = check.reference_real(dataclasses.replace(art, backend="double"))(y0, modes, u, y)
     assert a.est.dtype == np.float32 and d64.est.dtype == np.float64
     assert not np.array_equal(a.est.astype(np.float64), d64.est)
     assert np.max(np.abs(a.est - d64.est)) < 0.01            # but it is the same observer
@@ -404,7 +403,7 @@ def test_float32_cli_generate(tmp_path):
     r = subprocess.run([sys.executable, "-m", "pydesign", "generate", str(REPO / "examples" / "fuser.toml"), "--out",
                         str(tmp_path / "f"), "--backend", "float32"], capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
-    assert check.load_design(tmp_path / "f")["backend"] == "float32"
+    assert artifact.load(tmp_path / "f").backend == "float32"
     assert check.check(tmp_path / "f", n_random=2000).ok
 
 
@@ -449,7 +448,7 @@ def test_unused_operands_compile_clean_and_bit_exact(tmp_path, name):
     assert check.check(out, n_random=2000).ok
     h = HostObserver(out, ["-DPD_SPLIT_MUL=1"])
     q = load_quantized(out)
-    y0, modes, u, yv = check.random_trajectories(h.doc, 2000, seed=1)[2]
+    y0, modes, u, yv = check.random_trajectories(h.artifact, 2000, seed=1)[2]
     est, xf, sat, status = h.run(y0, modes, u, yv)
     ref = run_fixed(q, y0, modes, u, yv)
     assert np.array_equal(est, ref.est) and np.array_equal(xf, ref.x[-1]) and sat == ref.sat_count

@@ -6,7 +6,7 @@ number is already a C literal or a formatted string; the Jinja2 templates in
 ``templates/`` only lay them out. Output folder::
 
     <prefix>.h  <prefix>.c  pd_fixed.h      the firmware (C99, integers only)
-    design.json                             every number of the design
+    design.json                             every number of the design (``artifact``)
     test/<prefix>_selftest.c                deterministic vector vs run_fixed
 
 The C step realises exactly the row semantics of ``quantize.py`` with the
@@ -17,7 +17,6 @@ streams may change between versions).
 """
 from __future__ import annotations
 
-import json
 import math
 import os
 import re
@@ -27,15 +26,15 @@ from pathlib import Path
 import jinja2
 import numpy as np
 
-from .. import __version__
 from ..atomic import atomic_dir
 from ..errors import DesignError
-from ..core.fixedpoint import INT32_MAX, INT32_MIN, INT64_MAX, int_range, to_fixed
+from ..core.fixedpoint import INT32_MAX, INT32_MIN, INT64_MAX, int_range
 from ..core.reference import run_fixed
 from ..resources import runtime_dir, templates_dir
+from . import artifact
+from .artifact import GENERATOR
+from .artifact import ranges_q as _ranges_q
 
-GENERATOR = f"pydesign {__version__}"
-FORMAT = "pydesign-observer/1"
 SELFTEST_STEPS = 200
 RUNTIME_HEADER = "pd_fixed.h"
 _IDENT = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
@@ -164,17 +163,6 @@ class _SplitMix64:
         return lo + self.next() % (hi - lo + 1)
 
 
-def _ranges_q(result) -> tuple[list, tuple, tuple]:
-    """Declared ranges as integers: API inputs [(lo, hi)], y (lo, hi), y0."""
-    q, mdl = result.quantized, result.model
-    rng = [(to_fixed(s.lo, int(f)), to_fixed(s.hi, int(f))) for s, f in zip(mdl.inputs, q.f_u)]
-    amb = (to_fixed(mdl.ambient.lo, q.f_T), to_fixed(mdl.ambient.hi, q.f_T))
-    if q.ambient_runtime:
-        rng.append(amb)
-    yr = (to_fixed(mdl.sensor.lo, q.f_T), to_fixed(mdl.sensor.hi, q.f_T))
-    return rng, yr, amb
-
-
 def selftest_vector(result, n_steps: int = SELFTEST_STEPS):
     """Deterministic (y0, modes (N,), u (N, nu), y (N,)) exercising mode
     switching, in-range values, exact range ends, two invalid modes and a
@@ -206,116 +194,6 @@ def selftest_vector(result, n_steps: int = SELFTEST_STEPS):
     y0 = r.randint(*yr)
     return (y0, np.array(modes, dtype=np.int64), np.array(u, dtype=np.int64).reshape(n_steps, nu),
             np.array(y, dtype=np.int64))
-
-
-# ---------------------------------------------------------- design.json
-def _plain(x):
-    """numpy/complex/Fraction -> JSON-able, non-finite floats as strings."""
-    if isinstance(x, dict):
-        return {str(k): _plain(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_plain(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return _plain(x.tolist())
-    if isinstance(x, (bool, np.bool_)):
-        return bool(x)
-    if isinstance(x, (int, np.integer)):
-        return int(x)
-    if isinstance(x, (complex, np.complexfloating)):
-        return [_plain(float(x.real)), _plain(float(x.imag))]
-    if isinstance(x, (float, np.floating)):
-        x = float(x)
-        return x if math.isfinite(x) else ("inf" if x > 0 else "-inf" if x < 0 else "nan")
-    if isinstance(x, Fraction):
-        return f"{x.numerator}/{x.denominator}"
-    if x is None or isinstance(x, str):
-        return x
-    return str(x)
-
-
-def dumps_json(x, ind: int = 0) -> str:
-    """JSON with one line per vector / matrix row (json.dumps's indent
-    puts every number on its own line). ``x`` must be :func:`_plain`."""
-    pad = " " * (ind + 1)
-    if isinstance(x, dict) and x:
-        items = [f"{pad}{json.dumps(k)}: {dumps_json(v, ind + 1)}" for k, v in x.items()]
-        return "{\n" + ",\n".join(items) + "\n" + " " * ind + "}"
-    if isinstance(x, list) and any(isinstance(v, (dict, list)) for v in x):
-        return "[\n" + ",\n".join(pad + dumps_json(v, ind + 1) for v in x) + "\n" + " " * ind + "]"
-    return json.dumps(x, ensure_ascii=True, allow_nan=False)
-
-
-def design_doc(result, files: dict) -> dict:
-    """Everything needed to audit the design or rebuild the ``Quantized``
-    (``check.load_quantized``). Key order is fixed by construction."""
-    q, mdl, smp, d, cert = (result.quantized, result.model, result.sampled, result.design,
-                            result.certificate)
-    urng, yr, amb = _ranges_q(result)
-    inputs = [{"name": s.name, "unit": s.unit, "frac_bits": int(f), "lsb": 2.0 ** -int(f),
-               "offset": 0, "range": [s.lo, s.hi], "range_q": list(urng[i])}
-              for i, (s, f) in enumerate(zip(mdl.inputs, q.f_u))]
-    if q.ambient_runtime:
-        inputs.append({"name": mdl.ambient.name, "unit": "degC", "frac_bits": int(q.f_T),
-                       "lsb": 2.0 ** -int(q.f_T), "offset": 0,
-                       "range": [mdl.ambient.lo, mdl.ambient.hi], "range_q": list(amb)})
-    cmodes = {c.mode: c for c in cert.modes}
-    modes = []
-    for k, name in enumerate(mdl.mode_names):
-        mc = cmodes.get(name)
-        modes.append({
-            "id": k, "name": name,
-            "A": mdl.A[k], "B": mdl.B[k], "Phi": smp.Phi[k], "Gamma": smp.Gamma[k],
-            "L": d.L[k], "F": q.F[k], "G": q.G[k],
-            "eig": [[z.real, z.imag] for z in np.asarray(d.eig[k], dtype=complex)],
-            "coef": q.coef[k], "shift": q.shift[k], "acc_bound": q.acc_bound[k],
-            "certificate": None if mc is None else {"passed": mc.passed, "min_pivot": mc.min_pivot,
-                                                    "rho_hat": mc.rho_hat},
-        })
-    doc = {
-        "format": FORMAT, "generator": GENERATOR, "prefix": result.prefix,
-        "spec_name": result.spec_name, "spec_hash": result.spec_hash, "files": files,
-        "Ts": mdl.Ts, "C": mdl.C,
-        "states": [{"name": nm, "unit": "degC", "frac_bits": int(f), "lsb": 2.0 ** -int(f), "offset": 0}
-                   for nm, f in zip(mdl.state_names, q.f_x)],
-        "inputs": inputs,
-        "output": {"name": mdl.sensor.name, "unit": "degC", "frac_bits": int(q.f_T),
-                   "lsb": 2.0 ** -int(q.f_T), "offset": 0,
-                   "range": [mdl.sensor.lo, mdl.sensor.hi], "range_q": list(yr)},
-        "estimate": {"state_index": int(q.estimate_index), "state_name": mdl.state_names[q.estimate_index],
-                     "unit": "degC", "frac_bits": int(q.f_T), "lsb": 2.0 ** -int(q.f_T), "offset": 0},
-        "ambient": {"name": mdl.ambient.name, "runtime": bool(q.ambient_runtime), "value": mdl.ambient_value,
-                    "const_q": int(q.ambient_const), "range": [mdl.ambient.lo, mdl.ambient.hi],
-                    "range_q": list(amb)},
-        "quantized": {"state_width": q.state_width, "coef_width": q.coef_width, "scaling": q.scaling,
-                      "realization": q.realization,
-                      "f_x": q.f_x, "f_u": q.f_u, "f_T": q.f_T, "fv": q.fv,
-                      "ambient_runtime": bool(q.ambient_runtime), "ambient_const": int(q.ambient_const),
-                      "estimate_index": int(q.estimate_index), "state_bound": q.state_bound,
-                      "dc_error_lsb": _dc_lsb(result)},
-        "design": {"method": d.method, "region": d.region.name,
-                   "z_region": getattr(d.z_region, "name", None),
-                   "P": d.P, "rho": d.rho, "warnings": list(d.warnings),
-                   "checks": [{"name": c.name, "max_eig": c.max_eig, "margin": c.margin,
-                               "passed": c.passed} for c in d.checks]},
-        "modes": modes,
-        "certificate": {"certified": bool(cert.certified), "rho_hat": cert.rho_hat,
-                        "rho2_exact": cert.rho2_exact, "P_hat": cert.P_hat,
-                        "error_bound": cert.error_bound,
-                        "estimate_error_bound": cert.estimate_error_bound,
-                        "fits_format": bool(cert.fits_format), "reasons": list(cert.reasons),
-                        "estimate_error_method": cert.estimate_error_method,
-                        "mode_error": list(cert.mode_error),
-                        "adversarial_error": cert.adversarial_error},
-    }
-    return _plain(doc)
-
-
-def _dc_lsb(result) -> list:
-    """Per mode, the worst steady-state estimate difference fixed vs float
-    over constant in-range inputs [LSB of the estimate]."""
-    from ..core.quantize import dc_error_lsb, input_box
-
-    return dc_error_lsb(result.quantized, *input_box(result.model))
 
 
 # ------------------------------------------------------------- step plan
@@ -407,7 +285,7 @@ def canonicalize(result) -> dict:
     M, n, nv = q.coef.shape
     m, nu = q.n_heaters, q.n_api_inputs
     files = {"header": f"{p}.h", "source": f"{p}.c", "runtime": RUNTIME_HEADER,
-             "selftest": f"test/{p}_selftest.c", "design": "design.json"}
+             "selftest": f"test/{p}_selftest.c", "design": artifact.FILE_NAME}
 
     mode_macros = [macro_part(nm, "mode name") for nm in mdl.mode_names]
     if len(set(mode_macros)) != M:
@@ -501,7 +379,6 @@ def canonicalize(result) -> dict:
                  "x": [[c_int(v) for v in row] for row in tr.x],
                  "sat": c_uint32(min(tr.sat_count, 0xFFFFFFFF)),
                  "mode": str(last_valid[-1] if last_valid else 0)},
-        "_doc": design_doc(result, files),
     }
 
 
@@ -578,7 +455,7 @@ def canonicalize_real(result, backend: str = "float32") -> dict:
     q, mdl = result.quantized, result.model
     p = result.prefix
     files = {"header": f"{p}.h", "source": f"{p}.c", "selftest": f"test/{p}_selftest.c",
-             "design": "design.json"}
+             "design": artifact.FILE_NAME}
     coef = real_tables(q.F, q.G, dt)
     modes = [dict(md, rows=[[c_real(v, real) for v in row] for row in coef[k]])
              for k, md in enumerate(base["modes"])]
@@ -590,13 +467,9 @@ def canonicalize_real(result, backend: str = "float32") -> dict:
     fy = (np.asarray(vy, dtype=np.float64) * 2.0 ** -int(q.f_T)).astype(dt)
     fy0 = dt(y0 * 2.0 ** -int(q.f_T))
     tr = run_real(coef, q.estimate_index, fy0, vm, fu, fy, None if q.ambient_runtime else mdl.ambient_value)
-    doc = dict(base["_doc"])
-    doc = {"format": doc["format"], "generator": doc["generator"], "backend": backend,
-           **{k: v for k, v in doc.items() if k not in ("format", "generator")}}
-    doc["files"] = files
     ctx = dict(base, files=files, modes=modes, real=real, bits_t=bits_t, backend=backend,
                bench=backend in BENCH_BACKENDS, zero=c_real(0.0, real),
-               ambient=dict(base["ambient"], literal=amb_lit), _doc=doc)
+               ambient=dict(base["ambient"], literal=amb_lit))
     ctx["test"] = {"steps": len(vm), "y0": c_real(fy0, real), "modes": [str(int(k)) for k in vm],
                    "u": [[c_real(v, real) for v in row] for row in fu] if q.n_api_inputs else
                    [[c_real(0.0, real)] for _ in vm],
@@ -618,7 +491,7 @@ def render(result, backend: str = "fixed") -> dict[str, str]:
             f["source"]: render_template("observer.c.j2", ctx),
             RUNTIME_HEADER: (runtime_dir() / RUNTIME_HEADER).read_text(encoding="ascii"),
             f["selftest"]: render_template("selftest.c.j2", ctx),
-            f["design"]: dumps_json(ctx["_doc"]) + "\n",
+            f["design"]: artifact.Artifact.from_result(result, f).text(),
         }
     else:
         ctx = canonicalize_real(result, backend)
@@ -627,7 +500,7 @@ def render(result, backend: str = "fixed") -> dict[str, str]:
             f["header"]: render_template("observer_f32.h.j2", ctx),
             f["source"]: render_template("observer_f32.c.j2", ctx),
             f["selftest"]: render_template("selftest_f32.c.j2", ctx),
-            f["design"]: dumps_json(ctx["_doc"]) + "\n",
+            f["design"]: artifact.Artifact.from_result(result, f, backend).text(),
         }
     for name, text in out.items():
         try:
@@ -649,7 +522,7 @@ def write(result, out_dir, allow_uncertified: bool = False, backend: str = "fixe
         raise DesignError(f"observer {result.prefix!r} is not certified "
                           f"(rho_hat = {_g(result.certificate.rho_hat)}{': ' + why if why else ''}); "
                           "refusing to emit (use allow_uncertified / --allow-uncertified to emit anyway)")
-    if out.exists() and (not out.is_dir() or (any(out.iterdir()) and not (out / "design.json").is_file())):
+    if out.exists() and (not out.is_dir() or (any(out.iterdir()) and not (out / artifact.FILE_NAME).is_file())):
         raise DesignError(f"{out} exists and is not a pydesign output folder; refusing to replace it")
     files = render(result, backend)  # every rendering failure happens before any disk write
     with atomic_dir(out) as tmp:

@@ -201,14 +201,6 @@ def run_real(coef: np.ndarray, estimate_index: int, y0, modes: np.ndarray, u: np
     return RealTrace(est=xs[:N, estimate_index].copy(), x=xs, status=status)
 
 
-def run_real_doc(doc: dict, y0, modes, u, y) -> RealTrace:
-    """:func:`run_real` from a float-backend folder's ``design.json``."""
-    dtype = np.float64 if doc.get("backend") == "double" else np.float32
-    coef = real_tables([md["F"] for md in doc["modes"]], [md["G"] for md in doc["modes"]], dtype)
-    amb = None if doc["ambient"]["runtime"] else doc["ambient"]["value"]
-    return run_real(coef, int(doc["estimate"]["state_index"]), y0, modes, u, y, amb)
-
-
 # round_shift is re-exported for callers that mirror single operations.
 __all__ = ["FixedTrace", "ERR_MODE", "init_state", "estimate", "run_fixed", "run_float", "round_shift",
-           "RealTrace", "real_tables", "run_real", "run_real_doc"]
+           "RealTrace", "real_tables", "run_real"]

@@ -1,9 +1,12 @@
 """Stage 8 -- check: the emitted C, compiled on the host, against the
 bit-exact Python model ``reference.run_fixed``.
 
-Works from the output folder alone: :func:`load_quantized` rebuilds the
-``Quantized`` from ``design.json`` and the trajectory harness is rendered
-from it, so ``pydesign check DIR`` needs no design file.
+Works from the output folder alone: ``design.json`` (read through
+:mod:`pydesign.codegen.artifact`) gives back the ``Quantized`` and the
+trajectory harness is rendered from it, so ``pydesign check DIR`` needs no
+design file. :class:`CheckReport` is the one report type of every
+bit-exactness comparison (host here, the emulated target in
+``verify.target.pil``).
 
 The observer source is compiled with the strict flags (:data:`STRICT_FLAGS`)
 into an object file first and linked into the cffi extension (API mode, out
@@ -15,7 +18,6 @@ from __future__ import annotations
 
 import atexit
 import importlib.util
-import json
 import os
 import shutil
 import subprocess
@@ -26,6 +28,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ..codegen import artifact
+from ..codegen.artifact import Artifact
 from ..errors import DesignError
 from ..core.fixedpoint import INT32_MAX, INT32_MIN, UINT32_MAX
 from ..core.quantize import Quantized
@@ -43,41 +47,9 @@ class CompileError(DesignError):
         self.stderr = stderr
 
 
-def load_design(out_dir) -> dict:
-    """``design.json`` of an output folder."""
-    path = Path(out_dir) / "design.json"
-    try:
-        doc = json.loads(path.read_text(encoding="ascii"))
-    except FileNotFoundError:
-        raise DesignError(f"{path} not found: not a pydesign output folder") from None
-    if doc.get("format") != "pydesign-observer/1":
-        raise DesignError(f"{path}: unknown format {doc.get('format')!r}")
-    return doc
-
-
 def load_quantized(out_dir) -> Quantized:
-    """Rebuild the ``Quantized`` from ``design.json`` (integers exactly;
-    ``F_hat``/``G_hat`` recomputed as the exact dyadic values of the tables)."""
-    doc = load_design(out_dir)
-    qd, modes = doc["quantized"], doc["modes"]
-    n = len(qd["f_x"])
-    coef = np.array([md["coef"] for md in modes], dtype=np.int64)
-    shift = np.array([md["shift"] for md in modes], dtype=np.int64)
-    f_x, fv = np.array(qd["f_x"], dtype=np.int64), np.array(qd["fv"], dtype=np.int64)
-    exact = np.ldexp(coef.astype(float), fv[None, None, :] - f_x[None, :, None] - shift[:, :, None])
-    realization = qd.get("realization", "shift")
-    if realization == "delta":
-        exact[:, :, :n] += np.eye(n)
-    return Quantized(
-        state_width=int(qd["state_width"]), coef_width=int(qd["coef_width"]), scaling=qd["scaling"],
-        f_x=f_x, f_u=np.array(qd["f_u"], dtype=np.int64), f_T=int(qd["f_T"]), fv=fv,
-        coef=coef, shift=shift, F_hat=exact[:, :, :n], G_hat=exact[:, :, n:],
-        F=np.array([md["F"] for md in modes], dtype=float),
-        G=np.array([md["G"] for md in modes], dtype=float),
-        state_bound=np.array(qd["state_bound"], dtype=float),
-        acc_bound=np.array([md["acc_bound"] for md in modes], dtype=object),
-        ambient_runtime=bool(qd["ambient_runtime"]), ambient_const=int(qd["ambient_const"]),
-        estimate_index=int(qd["estimate_index"]), realization=realization)
+    """The folder's ``Quantized``: ``artifact.load(out_dir).quantized()``."""
+    return artifact.load(out_dir).quantized()
 
 
 def compiler() -> str:
@@ -108,13 +80,9 @@ def _run_decl(p: str) -> str:
 REAL_FLAGS = ["-ffp-contract=off"]    # float backends: no fused multiply-add
 
 
-def backend_of(doc: dict) -> str:
-    """"fixed" (no ``backend`` key), "float32" or the bench-only "double"."""
-    return doc.get("backend", "fixed")
-
-
-def real_type(doc: dict) -> str:
-    return "double" if backend_of(doc) == "double" else "float"
+def real_type(art: Artifact) -> str:
+    """C type of a float backend's values."""
+    return "double" if art.backend == "double" else "float"
 
 
 def _run_decl_real(p: str, real: str) -> str:
@@ -122,10 +90,10 @@ def _run_decl_real(p: str, real: str) -> str:
             f" const {real} *u, const {real} *y, {real} *est, int *status);")
 
 
-def _cdef_real(doc: dict) -> str:
-    p, P, r = doc["prefix"], doc["prefix"].upper(), real_type(doc)
+def _cdef_real(art: Artifact) -> str:
+    p, P, r = art.prefix, art.prefix.upper(), real_type(art)
     return f"""
-typedef struct {{ {r} x[{len(doc["states"])}]; uint8_t mode; }} {p}_state_t;
+typedef struct {{ {r} x[{art.n_states}]; uint8_t mode; }} {p}_state_t;
 void {p}_init({p}_state_t *s, {r} y0);
 int {p}_step({p}_state_t *s, uint8_t mode, const {r} *u, {r} y);
 {r} {p}_estimate(const {p}_state_t *s);
@@ -137,10 +105,10 @@ int {p}_step({p}_state_t *s, uint8_t mode, const {r} *u, {r} y);
 """
 
 
-def _cdef(doc: dict) -> str:
-    p, P = doc["prefix"], doc["prefix"].upper()
+def _cdef(art: Artifact) -> str:
+    p, P = art.prefix, art.prefix.upper()
     return f"""
-typedef struct {{ int32_t x[{len(doc["states"])}]; uint32_t sat_count; uint8_t mode; }} {p}_state_t;
+typedef struct {{ int32_t x[{art.n_states}]; uint32_t sat_count; uint8_t mode; }} {p}_state_t;
 void {p}_init({p}_state_t *s, int32_t y0);
 int {p}_step({p}_state_t *s, uint8_t mode, const int32_t *u, int32_t y);
 int32_t {p}_estimate(const {p}_state_t *s);
@@ -163,23 +131,23 @@ def build(out_dir, extra_flags=()):
     from ..codegen.emit import render_template
 
     out_dir = Path(out_dir).resolve()
-    doc = load_design(out_dir)
-    p = doc["prefix"]
-    fixed = backend_of(doc) == "fixed"
+    art = artifact.load(out_dir)
+    p = art.prefix
+    fixed = art.backend == "fixed"
     bdir = Path(tempfile.mkdtemp(prefix=f"pydesign-{p}-"))
     atexit.register(shutil.rmtree, bdir, True)
     traj = bdir / "trajectory.c"
-    hctx = {"prefix": p, "header": doc["files"]["header"], "nu": len(doc["inputs"]), "real": real_type(doc)}
+    hctx = {"prefix": p, "header": art.files["header"], "nu": art.n_inputs, "real": real_type(art)}
     traj.write_text(render_template("trajectory.c.j2" if fixed else "trajectory_f32.c.j2", hctx),
                     encoding="ascii")
     flags = STRICT_FLAGS + ["-fPIC"] + ([] if fixed else REAL_FLAGS) + list(extra_flags)
     objs = [compile_c([src], bdir / f"{src.stem}.o", [out_dir], flags)
-            for src in (out_dir / doc["files"]["source"], traj)]
+            for src in (out_dir / art.files["source"], traj)]
     name = f"_pd_host_{p}_{uuid.uuid4().hex[:12]}"
     ffi = cffi.FFI()
-    ffi.cdef(_cdef(doc) if fixed else _cdef_real(doc))
-    decl = _run_decl(p) if fixed else _run_decl_real(p, real_type(doc))
-    ffi.set_source(name, f'#include "{doc["files"]["header"]}"\n{decl}\n',
+    ffi.cdef(_cdef(art) if fixed else _cdef_real(art))
+    decl = _run_decl(p) if fixed else _run_decl_real(p, real_type(art))
+    ffi.set_source(name, f'#include "{art.files["header"]}"\n{decl}\n',
                    include_dirs=[str(out_dir)], extra_objects=[str(o) for o in objs])
     return import_cffi(ffi, name, bdir)
 
@@ -202,15 +170,16 @@ class HostObserver:
     """The emitted observer compiled for the host.
 
     ``run`` makes ONE C call per trajectory. ``lib``/``ffi``/``fn`` give the
-    raw API (``fn("step")`` is ``lib.<prefix>_step``)."""
+    raw API (``fn("step")`` is ``lib.<prefix>_step``); ``artifact`` the
+    folder's :class:`~pydesign.codegen.artifact.Artifact`."""
 
     def __init__(self, out_dir, extra_flags=()):
-        self.doc = load_design(out_dir)
-        self.prefix = self.doc["prefix"]
-        self.backend = backend_of(self.doc)
+        self.artifact = artifact.load(out_dir)
+        self.prefix = self.artifact.prefix
+        self.backend = self.artifact.backend
         self.module = build(out_dir, extra_flags)
         self.ffi, self.lib = self.module.ffi, self.module.lib
-        self.n_states, self.n_inputs = len(self.doc["states"]), len(self.doc["inputs"])
+        self.n_states, self.n_inputs = self.artifact.n_states, self.artifact.n_inputs
 
     def fn(self, name: str):
         return getattr(self.lib, f"{self.prefix}_{name}")
@@ -269,15 +238,20 @@ class HostObserver:
 
 @dataclass(frozen=True)
 class CheckReport:
-    """Result of :func:`check`.
+    """Result of a bit-exactness check: :func:`check` (host build against
+    the Python model) and ``verify.target.pil_check`` (emulated target
+    against the host build and the model).
 
     steps : steps compared (all trajectories).  trajectories : how many.
     mismatches : steps whose estimate or status differ, plus one per
         trajectory whose final state or sat_count differ.
     first_mismatch : global step index of the first one (a final-state
         mismatch counts at the trajectory's end), or None.
-    saturations : total saturations counted by the C code.
+    saturations : total saturations counted by the C code (0 for the float
+        backends).
     verdict : one line.
+    target : "host" or the emulated CPU's name.  backend : "fixed",
+        "float32" or "double".
     """
 
     steps: int
@@ -286,10 +260,50 @@ class CheckReport:
     first_mismatch: int | None
     saturations: int
     verdict: str
+    target: str = "host"
+    backend: str = "fixed"
 
     @property
     def ok(self) -> bool:
         return self.mismatches == 0
+
+    @property
+    def cpu(self) -> str:
+        """The target's name (the emulated CPU for a PIL check)."""
+        return self.target
+
+
+def compare(observers, reference, trajectories, *, fixed: bool = True) -> tuple[int, int, int | None, int]:
+    """Run every observer (``.run(y0, modes, u, y)`` -> (est, x_final,
+    sat_count, status)) on every trajectory and compare it with
+    ``reference(y0, modes, u, y)`` (a ``FixedTrace``/``RealTrace``): the
+    estimate and status of each step, the final state and (fixed) the
+    saturation count, exactly (float: bit for bit, NaN payloads aside).
+    Returns (steps, mismatches, first mismatch or None, saturations of
+    the first observer) for :class:`CheckReport`."""
+    same = (lambda a, b: np.asarray(a) == np.asarray(b)) if fixed else _same_bits
+    steps = mism = sats = 0
+    first = None
+    for y0, modes, u, y in trajectories:
+        modes = np.asarray(modes, dtype=np.int64)
+        N = len(modes)
+        ref = reference(y0, modes, u, y)
+        ref_sat = min(ref.sat_count, UINT32_MAX) if fixed else 0
+        bad_step, bad_end, sat0 = np.zeros(N, dtype=bool), False, None
+        for obs in observers:
+            est, xf, sat, status = obs.run(y0, modes, u, y)
+            bad_step |= ~same(est, ref.est) | (np.asarray(status) != ref.status)
+            bad_end = bad_end or not (bool(np.all(same(xf, ref.x[N]))) and sat == ref_sat)
+            sat0 = sat if sat0 is None else sat0
+        bad = np.flatnonzero(bad_step)
+        if bad_end:
+            bad = np.append(bad, N)
+        if bad.size and first is None:
+            first = steps + int(bad[0])
+        mism += int(bad.size)
+        steps += N
+        sats += int(sat0 or 0)
+    return steps, mism, first, sats
 
 
 def _held(rng, N: int, choices: np.ndarray, mean_dwell: float) -> np.ndarray:
@@ -302,7 +316,7 @@ def _held(rng, N: int, choices: np.ndarray, mean_dwell: float) -> np.ndarray:
     return np.stack(cols, axis=1)
 
 
-def random_trajectories(doc: dict, n_steps: int, seed: int = 0):
+def random_trajectories(art: Artifact, n_steps: int, seed: int = 0):
     """Random test trajectories [(y0, modes, u, y)] totalling n_steps, inputs
     ordered [u..., y] with ranges from design.json:
 
@@ -313,9 +327,9 @@ def random_trajectories(doc: dict, n_steps: int, seed: int = 0):
     4. in range again (recovery from saturation, 10 %).
     Each has a few invalid modes (M, M+1, 255)."""
     rng = np.random.default_rng(seed)
-    M = len(doc["modes"])
-    urng = np.array([i["range_q"] for i in doc["inputs"]], dtype=np.int64).reshape(-1, 2)
-    ylo, yhi = doc["output"]["range_q"]
+    M = art.n_modes
+    urng = np.array([i.range_q for i in art.inputs], dtype=np.int64).reshape(-1, 2)
+    ylo, yhi = art.output.range_q
     lo = np.concatenate([urng[:, 0], [ylo]])
     hi = np.concatenate([urng[:, 1], [yhi]])
     specials = np.array([INT32_MIN, INT32_MAX, INT32_MIN + 1, INT32_MAX - 1, 0, -1, 1], dtype=np.int64)
@@ -343,16 +357,16 @@ def random_trajectories(doc: dict, n_steps: int, seed: int = 0):
     return out
 
 
-def real_trajectories(doc: dict, n_steps: int, seed: int = 0, dtype=np.float32):
+def real_trajectories(art: Artifact, n_steps: int, seed: int = 0, dtype=np.float32):
     """Random trajectories for the float backends, physical units: the
     integer ones of :func:`random_trajectories` (same kinds: in range,
     range ends, int32 extremes, held extremes, recovery, invalid modes)
     scaled by each input's LSB, plus a short one with huge magnitudes
     (+-1e30, +-3e38: overflow to inf and NaN)."""
-    f_in = [i["frac_bits"] for i in doc["inputs"]]
-    f_y = doc["output"]["frac_bits"]
+    f_in = [i.frac_bits for i in art.inputs]
+    f_y = art.output.frac_bits
     out = []
-    for y0, modes, u, y in random_trajectories(doc, n_steps, seed):
+    for y0, modes, u, y in random_trajectories(art, n_steps, seed):
         uu = (np.asarray(u, np.float64) * np.ldexp(1.0, -np.array(f_in, dtype=int))).astype(dtype) \
             if len(f_in) else np.zeros((len(modes), 0), dtype)
         out.append((dtype(y0 * 2.0 ** -f_y), np.asarray(modes), uu,
@@ -360,7 +374,7 @@ def real_trajectories(doc: dict, n_steps: int, seed: int = 0, dtype=np.float32):
     rng = np.random.default_rng(seed + 1)
     N = 64
     big = np.array([1e30, -1e30, 3e38, -3e38, 0.0, 1e-30], dtype=dtype)
-    out.append((dtype(25.0), rng.integers(0, len(doc["modes"]), N), rng.choice(big, (N, len(f_in))),
+    out.append((dtype(25.0), rng.integers(0, art.n_modes, N), rng.choice(big, (N, len(f_in))),
                 rng.choice(big, N)))
     return out
 
@@ -373,33 +387,30 @@ def _same_bits(a, b) -> np.ndarray:
     return (a.view(it) == b.view(it)) | (np.isnan(a) & np.isnan(b))
 
 
-def check_real(out_dir, n_random: int = 100000, seed: int = 0, host=None) -> "CheckReport":
+def reference_real(art: Artifact):
+    """``reference.run_real`` of a float-backend artifact, as a function of
+    one trajectory ``(y0, modes, u, y)``."""
+    from ..core.reference import real_tables, run_real
+
+    dtype = np.float64 if art.backend == "double" else np.float32
+    coef = real_tables([md.F for md in art.modes], [md.G for md in art.modes], dtype)
+    amb = None if art.ambient_runtime else art.ambient_value
+    return lambda y0, modes, u, y: run_real(coef, art.estimate_index, y0, modes, u, y, amb)
+
+
+def check_real(out_dir, n_random: int = 100000, seed: int = 0, host=None) -> CheckReport:
     """Float backends: the host build against ``reference.run_real``, bit
     for bit (NaN payloads aside), on :func:`real_trajectories`."""
-    from ..core.reference import run_real_doc
-
-    doc = load_design(out_dir)
+    art = artifact.load(out_dir)
     host = host or HostObserver(out_dir)
-    dt = np.float64 if backend_of(doc) == "double" else np.float32
-    steps = mism = 0
-    first = None
-    trajs = real_trajectories(doc, n_random, seed, dt)
-    for y0, modes, u, y in trajs:
-        N = len(modes)
-        est, xf, _, status = host.run(y0, modes, u, y)
-        ref = run_real_doc(doc, y0, modes, u, y)
-        bad = np.flatnonzero(~_same_bits(est, ref.est) | (status != ref.status))
-        if not _same_bits(xf, ref.x[N]).all():
-            bad = np.append(bad, N)
-        if bad.size and first is None:
-            first = steps + int(bad[0])
-        mism += int(bad.size)
-        steps += N
-    verdict = (f"PASS: {steps} {backend_of(doc)} steps in {len(trajs)} trajectories bit-exact against the "
+    dt = np.float64 if art.backend == "double" else np.float32
+    trajs = real_trajectories(art, n_random, seed, dt)
+    steps, mism, first, _ = compare([host], reference_real(art), trajs, fixed=False)
+    verdict = (f"PASS: {steps} {art.backend} steps in {len(trajs)} trajectories bit-exact against the "
                "numpy reference") if not mism else \
         f"FAIL: {mism} mismatches in {steps} steps, first at step {first}"
     return CheckReport(steps=steps, trajectories=len(trajs), mismatches=mism, first_mismatch=first,
-                       saturations=0, verdict=verdict)
+                       saturations=0, verdict=verdict, backend=art.backend)
 
 
 def _as_trajectories(data):
@@ -417,29 +428,15 @@ def check(out_dir, n_random: int = 100000, data=None, seed: int = 0) -> CheckRep
     ``reference.run_fixed`` on ``n_random`` random steps plus ``data``:
     one trajectory ``(y0, modes, u, y)`` of integers in the API formats (a
     tuple, or a dict with those keys) or a list of them."""
-    doc = load_design(out_dir)
-    if backend_of(doc) != "fixed":
+    art = artifact.load(out_dir)
+    if art.backend != "fixed":
         if data is not None:
             raise DesignError("check: replaying data is implemented for the fixed-point backend only")
         return check_real(out_dir, n_random, seed)
-    q = load_quantized(out_dir)
+    q = art.quantized()
     host = HostObserver(out_dir)
-    steps = mism = sats = 0
-    first = None
-    trajs = random_trajectories(doc, n_random, seed) + _as_trajectories(data)
-    for y0, modes, u, y in trajs:
-        modes = np.asarray(modes, dtype=np.int64)
-        N = len(modes)
-        est, xf, sat, status = host.run(y0, modes, u, y)
-        ref = run_fixed(q, y0, modes, u, y)
-        bad = np.flatnonzero((est != ref.est) | (status != ref.status))
-        if not (np.array_equal(xf, ref.x[N]) and sat == min(ref.sat_count, UINT32_MAX)):
-            bad = np.append(bad, N)
-        if bad.size and first is None:
-            first = steps + int(bad[0])
-        mism += int(bad.size)
-        steps += N
-        sats += sat
+    trajs = random_trajectories(art, n_random, seed) + _as_trajectories(data)
+    steps, mism, first, sats = compare([host], lambda *t: run_fixed(q, *t), trajs)
     if mism:
         verdict = f"FAIL: {mism} mismatches in {steps} steps, first at step {first}"
     else:

@@ -952,12 +952,12 @@ def _target_costs(ok, rows, cpu: str) -> None:
             except DesignError:
                 continue
             size = target.size_report(tb, measure_stack=False)
-            doc = tb.doc
-            y0, modes, u, y = random_trajectories(doc, 500, seed=1)[0]
-            modes = np.where(modes < len(doc["modes"]), modes, 0)   # valid modes only
+            art = tb.artifact
+            y0, modes, u, y = random_trajectories(art, 500, seed=1)[0]
+            modes = np.where(modes < art.n_modes, modes, 0)   # valid modes only
             pil = target.PilObserver(tb)
             cost = pil.step_cost(y0, modes, u, y).summary()
-            sat = pil.step_cost(*target.saturating_trajectory(doc)).summary()
+            sat = pil.step_cost(*target.saturating_trajectory(art)).summary()
             by_point[pid] = {"code_bytes": int(size.flash), "instr_per_step": float(cost["mean"]),
                              "instr_max": int(max(cost["max"], sat["max"])),
                              "cycles_max": int(max(cost["cycles_max"], sat["cycles_max"])),

@@ -20,10 +20,10 @@ from .build import (CPUS, FIXED_CPUS, SOFT_FLOAT_RE, Cpu, TargetBuild, build, cr
 from .cycles import insn_cycles
 from .elf import Elf, SizeReport, externals, size_report
 from .emulator import Emulator, StepCost
-from .pil import PilObserver, PilReport, cost_trajectory, macs_per_step, pil_check, saturating_trajectory
+from .pil import PilObserver, cost_trajectory, macs_per_step, pil_check, saturating_trajectory
 from .target_report import cli_target_report, cost_figures, report
 
-__all__ = ["CPUS", "FIXED_CPUS", "SOFT_FLOAT_RE", "Cpu", "Elf", "Emulator", "PilObserver", "PilReport",
+__all__ = ["CPUS", "FIXED_CPUS", "SOFT_FLOAT_RE", "Cpu", "Elf", "Emulator", "PilObserver",
            "SizeReport", "StepCost", "TargetBuild", "build", "cli_target_report", "cost_figures",
            "cost_trajectory", "cross_flags", "emulator_missing", "externals", "get_cpu", "insn_cycles",
            "macs_per_step", "pil_check", "report", "saturating_trajectory", "size_report",

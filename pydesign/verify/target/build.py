@@ -18,8 +18,12 @@ import subprocess
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from ...errors import DesignError
+
+if TYPE_CHECKING:
+    from ...codegen.artifact import Artifact
 
 
 CROSS_CC = "arm-none-eabi-gcc"
@@ -151,7 +155,7 @@ class TargetBuild:
     su : its ``-fstack-usage`` file.  elf : the emulator image (observer,
     harness, libgcc) or None.  fw_elf : the observer linked alone with
     libgcc (``--gc-sections``, entry = step): flash of what a firmware gets.
-    prefix, doc : from ``design.json``.
+    prefix, artifact : from ``design.json`` (:class:`pydesign.codegen.artifact.Artifact`).
     """
 
     cpu: Cpu
@@ -161,7 +165,7 @@ class TargetBuild:
     elf: Path | None
     fw_elf: Path
     prefix: str
-    doc: dict
+    artifact: Artifact
     work: Path
 
 
@@ -176,7 +180,7 @@ def build(out_dir, cpu, work_dir=None, opt: str = "-O2", harness: bool = True, e
     :class:`Cpu`): the observer object, the firmware-size image and, with
     ``harness``, the PIL image. ``extra_flags`` go to the compiler (e.g.
     ``-DPD_SPLIT_MUL=0``). Fails with ``CompileError``."""
-    from ..check import load_design
+    from ...codegen import artifact
     from ...codegen.emit import render_template
 
     reason = toolchain_missing()
@@ -184,16 +188,15 @@ def build(out_dir, cpu, work_dir=None, opt: str = "-O2", harness: bool = True, e
         raise DesignError(reason)
     cpu = get_cpu(cpu) if isinstance(cpu, str) else cpu
     out_dir = Path(out_dir).resolve()
-    doc = load_design(out_dir)
-    p = doc["prefix"]
-    backend = doc.get("backend", "fixed")
+    art = artifact.load(out_dir)
+    p, backend = art.prefix, art.backend
     if work_dir:
         work = Path(work_dir)
         work.mkdir(parents=True, exist_ok=True)
     else:                                   # a private folder, removed at exit
         work = Path(tempfile.mkdtemp(prefix=f"pydesign-{cpu.name}-"))
         atexit.register(shutil.rmtree, work, True)
-    src = out_dir / doc["files"]["source"]
+    src = out_dir / art.files["source"]
     flags = cross_flags(cpu, backend, opt) + list(extra_flags)
     inc = [f"-I{out_dir}", f"-I{src.parent}"]
     obj = work / f"{src.stem}.o"
@@ -207,11 +210,11 @@ def build(out_dir, cpu, work_dir=None, opt: str = "-O2", harness: bool = True, e
           libgcc, "-o", fw_elf], f"linking {src.stem} for {cpu.name}")
     elf = None
     if harness:
-        nu = len(doc["inputs"])
+        nu = art.n_inputs
         if backend == "fixed":
-            htext = render_template("trajectory.c.j2", {"prefix": p, "header": doc["files"]["header"], "nu": nu})
+            htext = render_template("trajectory.c.j2", {"prefix": p, "header": art.files["header"], "nu": nu})
         else:
-            htext = render_template("trajectory_f32.c.j2", {"prefix": p, "header": doc["files"]["header"],
+            htext = render_template("trajectory_f32.c.j2", {"prefix": p, "header": art.files["header"],
                                                            "nu": nu, "real": _real_type(backend)})
         htext += (f"\nconst uint32_t pd_target_state_size = (uint32_t)sizeof({p}_state_t);\n"
                   "extern const uint32_t pd_target_state_size;\n")
@@ -224,7 +227,7 @@ def build(out_dir, cpu, work_dir=None, opt: str = "-O2", harness: bool = True, e
         _run([*link, f"-Wl,-u,{p}_run", "-Wl,-u,pd_target_state_size", f"-Wl,-T,{work / 'link.ld'}",
               eobj, obj, hobj, libgcc, "-o", elf], f"linking the PIL image for {cpu.name}")
     return TargetBuild(cpu=cpu, backend=backend, obj=obj, su=su, elf=elf, fw_elf=fw_elf, prefix=p,
-                       doc=doc, work=work)
+                       artifact=art, work=work)
 
 
 def _real_type(backend: str) -> str:

@@ -3,7 +3,6 @@ reference, bit for bit, and the trajectories used to cost a step."""
 from __future__ import annotations
 
 import struct
-from dataclasses import dataclass
 
 import numpy as np
 
@@ -23,9 +22,9 @@ class PilObserver:
     def __init__(self, tb: TargetBuild):
         if tb.elf is None:
             raise DesignError("build without harness: no PIL image")
-        self.tb, self.doc, self.prefix = tb, tb.doc, tb.prefix
+        self.tb, self.artifact, self.prefix = tb, tb.artifact, tb.prefix
         self.emu = Emulator(tb.elf, tb.cpu)
-        self.n_states, self.n_inputs = len(self.doc["states"]), len(self.doc["inputs"])
+        self.n_states, self.n_inputs = self.artifact.n_states, self.artifact.n_inputs
         self.fixed = tb.backend == "fixed"
         self.dtype = np.dtype("<f8") if tb.backend == "double" else np.dtype("<f4")
         self.esize = 4 if self.fixed else self.dtype.itemsize
@@ -94,7 +93,7 @@ class PilObserver:
         harness, subtract the harness's own frame (measured with n = 0)."""
         emu = self.emu
         top = STACK_TOP - 64
-        n_modes = len(self.doc["modes"])
+        n_modes = self.artifact.n_modes
 
         def used(modes) -> int:
             N, args = self._prepare(self._y0_default(), modes, self._u_default(len(modes)),
@@ -117,122 +116,72 @@ class PilObserver:
 
 
 # ------------------------------------------------------------ bit-exactness
-@dataclass(frozen=True)
-class PilReport:
-    cpu: str
-    steps: int
-    trajectories: int
-    mismatches: int
-    first_mismatch: int | None
-    saturations: int
-    verdict: str
-
-    @property
-    def ok(self) -> bool:
-        return self.mismatches == 0
-
-
-def pil_check(tb: TargetBuild, out_dir, n_random: int = 10000, seed: int = 0, host=None) -> PilReport:
+def pil_check(tb: TargetBuild, out_dir, n_random: int = 10000, seed: int = 0, host=None):
     """Target == host C == Python model over ``n_random`` random steps
     (``check.random_trajectories``: mode switching, range ends, int32
-    extremes, held extremes, invalid modes). ``host``: a HostObserver to
-    compare with too (built here when None)."""
-    from ..check import HostObserver, load_quantized, random_trajectories
-    from ...core.fixedpoint import UINT32_MAX
+    extremes, held extremes, invalid modes; the float backends:
+    ``check.real_trajectories``, bit for bit against the numpy reference).
+    ``host``: a HostObserver to compare with too (built here when None).
+    Returns a :class:`pydesign.verify.check.CheckReport` (``target`` = the CPU)."""
+    from ..check import CheckReport, HostObserver, compare, random_trajectories, real_trajectories, \
+        reference_real
     from ...core.reference import run_fixed
 
-    doc = tb.doc
+    art = tb.artifact
     pil = PilObserver(tb)
     host = host or HostObserver(out_dir)
-    if tb.backend != "fixed":
-        return _pil_check_f32(tb, out_dir, pil, host, n_random, seed)
-    q = load_quantized(out_dir)
-    steps = mism = sats = 0
-    first = None
-    trajs = random_trajectories(doc, n_random, seed)
-    for y0, modes, u, y in trajs:
-        N = len(modes)
-        est, xf, sat, status = pil.run(y0, modes, u, y)
-        hest, hxf, hsat, hstatus = host.run(y0, modes, u, y)
-        ref = run_fixed(q, y0, modes, u, y)
-        bad = np.flatnonzero((est != ref.est) | (status != ref.status) | (hest != est) | (hstatus != status))
-        if not (np.array_equal(xf, ref.x[N]) and np.array_equal(hxf, xf) and sat == hsat == min(ref.sat_count, UINT32_MAX)):
-            bad = np.append(bad, N)
-        if bad.size and first is None:
-            first = steps + int(bad[0])
-        mism += int(bad.size)
-        steps += N
-        sats += sat
-    verdict = (f"PASS: {tb.cpu.name}: {steps} steps in {len(trajs)} trajectories, target == host C == "
-               f"Python model ({sats} saturations)") if not mism else \
-        f"FAIL: {tb.cpu.name}: {mism} mismatches in {steps} steps, first at step {first}"
-    return PilReport(cpu=tb.cpu.name, steps=steps, trajectories=len(trajs), mismatches=mism,
-                     first_mismatch=first, saturations=sats, verdict=verdict)
-
-
-def _pil_check_f32(tb, out_dir, pil, host, n_random, seed) -> PilReport:
-    from ..check import _same_bits, real_trajectories
-    from ...core.reference import run_real_doc
-
-    doc = tb.doc
-    steps = mism = 0
-    first = None
-    trajs = real_trajectories(doc, n_random, seed, pil.dtype.type)
-    for y0, modes, u, y in trajs:
-        N = len(modes)
-        est, xf, _, status = pil.run(y0, modes, u, y)
-        hest, hxf, _, hstatus = host.run(y0, modes, u, y)
-        ref = run_real_doc(doc, y0, modes, u, y)
-        bad = np.flatnonzero(~_same_bits(est, ref.est) | (status != ref.status) | ~_same_bits(hest, est)
-                             | (hstatus != status))
-        if not (_same_bits(xf, ref.x[N]).all() and _same_bits(hxf, xf).all()):
-            bad = np.append(bad, N)
-        if bad.size and first is None:
-            first = steps + int(bad[0])
-        mism += int(bad.size)
-        steps += N
-    verdict = (f"PASS: {tb.cpu.name}: {steps} {tb.backend} steps in {len(trajs)} trajectories, target == "
-               f"host C == numpy reference, bit for bit") if not mism else \
-        f"FAIL: {tb.cpu.name}: {mism} mismatches in {steps} steps, first at step {first}"
-    return PilReport(cpu=tb.cpu.name, steps=steps, trajectories=len(trajs), mismatches=mism,
-                     first_mismatch=first, saturations=0, verdict=verdict)
+    cpu = tb.cpu.name
+    if tb.backend == "fixed":
+        q = art.quantized()
+        trajs = random_trajectories(art, n_random, seed)
+        steps, mism, first, sats = compare([pil, host], lambda *t: run_fixed(q, *t), trajs)
+        what = f"target == host C == Python model ({sats} saturations)"
+    else:
+        trajs = real_trajectories(art, n_random, seed, pil.dtype.type)
+        steps, mism, first, sats = compare([pil, host], reference_real(art), trajs, fixed=False)
+        what = "target == host C == numpy reference, bit for bit"
+    kind = "" if tb.backend == "fixed" else f" {tb.backend}"
+    verdict = (f"PASS: {cpu}: {steps}{kind} steps in {len(trajs)} trajectories, {what}") if not mism else \
+        f"FAIL: {cpu}: {mism} mismatches in {steps} steps, first at step {first}"
+    return CheckReport(steps=steps, trajectories=len(trajs), mismatches=mism, first_mismatch=first,
+                       saturations=sats, verdict=verdict, target=cpu, backend=tb.backend)
 
 
 # ------------------------------------------------------------------ CLI
-def macs_per_step(doc: dict) -> dict:
-    """Multiply-accumulates per step from design.json: ``dense`` = n * nv,
+def macs_per_step(art) -> dict:
+    """Multiply-accumulates per step from the artifact: ``dense`` = n * nv,
     ``union`` = coefficients non-zero in some mode (what the generated step
     multiplies), ``per_mode`` = non-zero coefficients of each mode,
     ``max`` = the largest of those (the lower bound of the worst mode)."""
-    coef = np.array([md["coef"] for md in doc["modes"]], dtype=object)
-    nz = np.array([[[int(c) != 0 for c in row] for row in md["coef"]] for md in doc["modes"]])
+    coef = np.array([md.coef for md in art.modes])
+    nz = coef != 0
     per_mode = [int(m.sum()) for m in nz]
     return {"dense": int(coef.shape[1] * coef.shape[2]), "union": int(nz.any(axis=0).sum()),
             "per_mode": per_mode, "max": max(per_mode), "min": min(per_mode)}
 
 
-def cost_trajectory(doc: dict, n_steps: int = 500, seed: int = 1, real=None):
+def cost_trajectory(art, n_steps: int = 500, seed: int = 1, real=None):
     """A deterministic in-range trajectory cycling through every mode (for
     instruction counts; no saturation, no invalid modes). ``real``: a numpy
     float type for the float backends (physical units)."""
     from ..check import random_trajectories, real_trajectories
 
-    M = len(doc["modes"])
+    M = art.n_modes
     if real is None:
-        y0, modes, u, y = random_trajectories(doc, n_steps * 3, seed)[0]
+        y0, modes, u, y = random_trajectories(art, n_steps * 3, seed)[0]
     else:
-        y0, modes, u, y = real_trajectories(doc, n_steps * 3, seed, real)[0]
+        y0, modes, u, y = real_trajectories(art, n_steps * 3, seed, real)[0]
     modes = (np.arange(n_steps) // 7) % M
     return y0, modes, u[:n_steps], y[:n_steps]
 
 
-def saturating_trajectory(doc: dict, hold: int = 150):
+def saturating_trajectory(art, hold: int = 150):
     """A fixed-point trajectory that drives rows into saturation (their
     clamping path): every sign combination of the inputs and the sensor at
     the int32 extremes, each held ``hold`` steps (the states need time to
     run into their limits), the modes cycling every 5 steps."""
-    M = len(doc["modes"])
-    nu = len(doc["inputs"])
+    M = art.n_modes
+    nu = art.n_inputs
     hi, lo = (1 << 31) - 1, -(1 << 31)
     y, u = [], []
     for combo in range(1 << (nu + 1)):

@@ -44,22 +44,22 @@ def report(out_dir, cpu: str, work_dir=None, pil_steps: int = 0, cost_steps: int
     rep = size_report(tb)
     lines = rep.lines()
     if tb.backend == "fixed":
-        mac = macs_per_step(tb.doc)
+        mac = macs_per_step(tb.artifact)
         lines.append(f"MACs/step  : {mac['union']} multiplied (non-zero in some mode; per mode "
                      f"{mac['per_mode']}, dense {mac['dense']})")
     if tb.elf is not None:
         pil = PilObserver(tb)
         if tb.backend == "fixed":
-            y0, modes, u, y = cost_trajectory(tb.doc, cost_steps)
+            y0, modes, u, y = cost_trajectory(tb.artifact, cost_steps)
         else:
-            y0, modes, u, y = cost_trajectory(tb.doc, cost_steps, real=pil.dtype.type)
+            y0, modes, u, y = cost_trajectory(tb.artifact, cost_steps, real=pil.dtype.type)
         c = pil.step_cost(y0, modes, u, y).summary()
         lines.append(f"step cost  : {c['min']}..{c['max']} instructions (exact, emulated, {cost_steps} "
                      f"in-range steps, all modes); est. {c['cycles_min']}..{c['cycles_max']} cycles "
                      f"({_TABLE_NOTE[tb.cpu.family]})")
         worst = c["max"]
         if tb.backend == "fixed":
-            cs = pil.step_cost(*saturating_trajectory(tb.doc)).summary()
+            cs = pil.step_cost(*saturating_trajectory(tb.artifact)).summary()
             worst = max(worst, cs["max"])
             lines.append(f"saturating : {cs['min']}..{cs['max']} instructions (int32-extreme inputs, every row "
                          f"clamping, all modes); est. {cs['cycles_min']}..{cs['cycles_max']} cycles")
@@ -82,12 +82,12 @@ def goal_lines(tb, rep, worst: int) -> list[str]:
         out.append(f"goal       : {'PASS' if ok else 'MISS'}  {text}")
     goal(not rep.soft_float, "no soft-float calls")
     if tb.backend == "fixed":
-        mac = macs_per_step(tb.doc)
+        mac = macs_per_step(tb.artifact)
         if tb.cpu.name.startswith("cortex-m4"):
             b = m4_goal(mac["max"])
             goal(worst <= b, f"Cortex-M4 instr/step {worst} <= 1.3 x 3 x {mac['max']} MACs + 30 = {b:.1f} "
                              "(worst of in-range and saturating)")
-        if int(tb.doc["quantized"]["coef_width"]) <= 16:
+        if int(tb.artifact.coef_width) <= 16:
             goal(rep.flash_linked <= GOAL_FLASH, f"flash {rep.flash_linked} B (linked) <= {GOAL_FLASH} B "
                                                  "(16-bit observer)")
         if tb.cpu.family == "v6m":
@@ -106,7 +106,7 @@ def cost_figures(out_dir, cpu: str, work_dir=None, steps: int = 300) -> dict:
     rep = size_report(tb, measure_stack=False)
     pil = PilObserver(tb)
     real = None if tb.backend == "fixed" else pil.dtype.type
-    y0, modes, u, y = cost_trajectory(tb.doc, steps, real=real)
+    y0, modes, u, y = cost_trajectory(tb.artifact, steps, real=real)
     c = pil.step_cost(y0, modes, u, y).summary()
     return {"flash": rep.flash, "flash_linked": rep.flash_linked, "state_size": rep.state_size,
             "stack_step": rep.stack_step, "externals": list(rep.externals), "instr_min": c["min"],
