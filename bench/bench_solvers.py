@@ -35,7 +35,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."
 
 from pydesign.core.design import solve_region_lmi, verify_discrete  # noqa: E402
 from pydesign.core.discretize import discretize  # noqa: E402
-from pydesign.core.model import Signal, SwitchedModel  # noqa: E402
+from pydesign.core.model import SignalRange, SwitchedModel  # noqa: E402
 from pydesign.core.regions import ellipse, z_image  # noqa: E402
 
 MARGIN = 1e-6
@@ -47,8 +47,8 @@ def make_model(As, Bs, C, Ts, names) -> SwitchedModel:
     return SwitchedModel(
         mode_names=tuple(names), state_names=tuple(f"x{i}" for i in range(n)), A=As, B=Bs,
         C=np.asarray(C, float), Ts=Ts,
-        inputs=tuple(Signal(f"u{i}", "W", 0.0, 1000.0) for i in range(m)),
-        sensor=Signal("T", "degC", 0.0, 250.0), ambient=Signal("amb", "degC", 0.0, 45.0),
+        inputs=tuple(SignalRange(f"u{i}", "W", 0.0, 1000.0) for i in range(m)),
+        sensor=SignalRange("T", "degC", 0.0, 250.0), ambient=SignalRange("amb", "degC", 0.0, 45.0),
         ambient_runtime=False, ambient_value=25.0)
 
 

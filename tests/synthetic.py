@@ -21,7 +21,7 @@ from pydesign.core.certify import Certificate, ModeCertificate
 from pydesign.core.design import Design, LmiCheck
 from pydesign.core.discretize import discretize
 from pydesign.core.fixedpoint import INT64_MAX, int_range, to_fixed
-from pydesign.core.model import Signal, SwitchedModel
+from pydesign.core.model import SignalRange, SwitchedModel
 from pydesign.core.pipeline import PipelineResult
 from pydesign.core.quantize import Quantized
 from pydesign.core.regions import Region
@@ -43,8 +43,8 @@ def _fuser_model(ambient_runtime: bool) -> SwitchedModel:
     return SwitchedModel(
         mode_names=("standby", "printing"), state_names=("roller", "pressure", "sensor"),
         A=np.array(A), B=np.array(B), C=np.array([[0.0, 0.0, 1.0]]), Ts=0.1,
-        inputs=(Signal("lamp", "W", 0.0, 1200.0),), sensor=Signal("thermistor", "degC", 0.0, 250.0),
-        ambient=Signal("ambient", "degC", 5.0, 45.0), ambient_runtime=ambient_runtime,
+        inputs=(SignalRange("lamp", "W", 0.0, 1200.0),), sensor=SignalRange("thermistor", "degC", 0.0, 250.0),
+        ambient=SignalRange("ambient", "degC", 5.0, 45.0), ambient_runtime=ambient_runtime,
         ambient_value=23.0, estimate_index=0)
 
 

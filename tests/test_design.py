@@ -16,7 +16,7 @@ from pydesign.core.design import (ContinuousDesign, Design, design, verify_conti
                              verify_discrete)
 from pydesign.core.discretize import discretize
 from pydesign.errors import DesignError
-from pydesign.core.model import Signal, SwitchedModel
+from pydesign.core.model import SignalRange, SwitchedModel
 from pydesign.core.regions import (Region, disk, ellipse, halfplane, intersection, region_from_dict,
                               region_warnings, z_image)
 
@@ -35,8 +35,8 @@ def make_model(A, B, C, Ts, names=None) -> SwitchedModel:
     return SwitchedModel(
         mode_names=names, state_names=tuple(f"x{i}" for i in range(n)), A=A, B=B,
         C=np.asarray(C, float), Ts=Ts,
-        inputs=tuple(Signal(f"u{i}", "W", 0.0, 1000.0) for i in range(m)),
-        sensor=Signal("T", "degC", 0.0, 250.0), ambient=Signal("amb", "degC", 0.0, 45.0),
+        inputs=tuple(SignalRange(f"u{i}", "W", 0.0, 1000.0) for i in range(m)),
+        sensor=SignalRange("T", "degC", 0.0, 250.0), ambient=SignalRange("amb", "degC", 0.0, 45.0),
         ambient_runtime=False, ambient_value=25.0)
 
 

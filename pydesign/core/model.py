@@ -22,8 +22,10 @@ from ..errors import DesignError
 
 
 @dataclass(frozen=True)
-class Signal:
-    """A named scalar signal with its declared range (used for bounds)."""
+class SignalRange:
+    """A named scalar signal of the model with its declared range [unit]
+    (used for the state bounds and the integer input ranges); the
+    user-facing schema of an input is :class:`pydesign.core.spec.InputSignal`."""
 
     name: str
     unit: str
@@ -43,9 +45,9 @@ class SwitchedModel:
     B : ndarray (M, n, m) [K/s per input unit]
     C : ndarray (1, n) common output matrix (the sensor state).
     Ts : float, sampling period [s].
-    inputs : tuple of Signal, length m (heater powers, declared ranges).
-    sensor : Signal, the measured temperature y [degC] and its range.
-    ambient : Signal, ambient temperature [degC] range.
+    inputs : tuple of SignalRange, length m (heater powers, declared ranges).
+    sensor : SignalRange, the measured temperature y [degC] and its range.
+    ambient : SignalRange, ambient temperature [degC] range.
     ambient_runtime : bool, ambient is a runtime input of the C API (last
         element of ``u``) rather than the constant ``ambient_value``.
     ambient_value : float [degC], used when not ``ambient_runtime``.
@@ -59,8 +61,8 @@ class SwitchedModel:
     C: np.ndarray
     Ts: float
     inputs: tuple
-    sensor: Signal
-    ambient: Signal
+    sensor: SignalRange
+    ambient: SignalRange
     ambient_runtime: bool
     ambient_value: float
     estimate_index: int = 0
@@ -118,7 +120,7 @@ def build(spec) -> SwitchedModel:
         dist = spec.disturbance.node if spec.disturbance is not None else None
         mats = [_thermal_mode(th, m, spec.sensor.T, spec.sensor.gain, dist) for m in spec.modes]
         states = tuple(th.nodes) + ("sensor",) + ((f"{dist}_flux",) if dist else ())
-        inputs = tuple(Signal(h.name, h.unit, h.min, h.max) for h in th.heaters)
+        inputs = tuple(SignalRange(h.name, h.unit, h.min, h.max) for h in th.heaters)
         Cmat = np.zeros((1, len(states)))
         Cmat[0, len(th.nodes)] = 1.0
         est = 0
@@ -126,7 +128,7 @@ def build(spec) -> SwitchedModel:
         ss = spec.statespace
         mats = [(np.array(m.A, dtype=float), np.array(m.B, dtype=float)) for m in spec.modes]
         states = tuple(ss.states)
-        inputs = tuple(Signal(s.name, s.unit, s.min, s.max) for s in ss.inputs)
+        inputs = tuple(SignalRange(s.name, s.unit, s.min, s.max) for s in ss.inputs)
         Cmat = np.array(ss.C, dtype=float)
         est = states.index(ss.estimate)
         if not np.any(Cmat):
@@ -144,8 +146,8 @@ def build(spec) -> SwitchedModel:
         state_names=states,
         A=A, B=B, C=Cmat, Ts=ts,
         inputs=inputs,
-        sensor=Signal("y", "degC", spec.sensor.min, spec.sensor.max),
-        ambient=Signal("ambient", "degC", amb.min, amb.max),
+        sensor=SignalRange("y", "degC", spec.sensor.min, spec.sensor.max),
+        ambient=SignalRange("ambient", "degC", amb.min, amb.max),
         ambient_runtime=amb.source == "runtime",
         ambient_value=amb.value,
         estimate_index=est,

@@ -66,9 +66,11 @@ class Coupling(_Strict):
     g: NonNeg
 
 
-class Signal(_Strict):
-    """An input of the observer: name, unit, declared range (used for the
-    state bounds) and optionally a fixed number of fraction bits."""
+class InputSignal(_Strict):
+    """Schema of an input of the observer (``[[statespace.inputs]]``, and
+    the base of ``[[thermal.heaters]]``): name, unit, declared range (used
+    for the state bounds) and optionally a fixed number of fraction bits.
+    The model's frozen copy is :class:`pydesign.core.model.SignalRange`."""
 
     name: str
     unit: str = "1"
@@ -86,7 +88,7 @@ class Signal(_Strict):
         return self
 
 
-class Heater(Signal):
+class Heater(InputSignal):
     """A heater input: its power [unit] heats ``node`` with ``gain``."""
 
     node: str
@@ -135,7 +137,7 @@ class StateSpace(_Strict):
     states: list[str] = Field(min_length=1, max_length=40)
     C: list[list[Num]]
     estimate: str
-    inputs: list[Signal] = Field(min_length=1, max_length=8)
+    inputs: list[InputSignal] = Field(min_length=1, max_length=8)
 
     _n = field_validator("states")(lambda v: [_ident(x) for x in v])
 
