@@ -31,7 +31,7 @@ from ..errors import DesignError
 from ..core.fixedpoint import INT32_MAX, INT32_MIN, INT64_MAX, int_range
 from ..core.reference import run_fixed
 from ..resources import runtime_dir, templates_dir
-from . import artifact
+from . import adc, artifact
 from .artifact import GENERATOR
 from .artifact import ranges_q as _ranges_q
 
@@ -335,7 +335,7 @@ def canonicalize(result) -> dict:
     tr = run_fixed(q, y0, vm, vu, vy)
     last_valid = [int(k) for k in vm if 0 <= k < M]
     return {
-        "facts": header_facts(result),
+        "facts": header_facts(result), "adc": adc.header_context(result),
         "generator": GENERATOR, "prefix": p, "P": P, "files": files,
         "spec_name": comment_text(result.spec_name, 60), "spec_hash": comment_text(result.spec_hash, 64),
         "certified": bool(cert.certified), "rho_hat": _g(cert.rho_hat), "rho": _g(result.design.rho),

@@ -8,6 +8,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from pathlib import Path
+from typing import Optional
 
 from . import certify as _certify
 from . import design as _design
@@ -32,6 +33,8 @@ class PipelineResult:
     spec_name : str, the design file's base name (sanitized on emit).
     prefix : str, C identifier prefix (validated).
     model, sampled, design, quantized, certificate : the stage results.
+    adc : ``spec.SensorAdc`` or None, the sensor's ADC (``[sensor.adc]``:
+        only the header's counts conversion uses it).
     """
 
     spec_hash: str
@@ -42,6 +45,7 @@ class PipelineResult:
     design: Design
     quantized: Quantized
     certificate: Certificate
+    adc: Optional[_spec.SensorAdc] = None
 
 
 def run(spec: _spec.Spec, spec_hash: str, spec_name: str = "spec") -> PipelineResult:
@@ -58,7 +62,8 @@ def run(spec: _spec.Spec, spec_hash: str, spec_name: str = "spec") -> PipelineRe
     q = _quantize.quantize(sampled, des, spec.fixed_point, heater_bits)
     cert = _certify.certify(q, des.P, model.mode_names, _quantize.input_box(model))
     return PipelineResult(spec_hash=spec_hash, spec_name=spec_name, prefix=spec.c.prefix,
-                          model=model, sampled=sampled, design=des, quantized=q, certificate=cert)
+                          model=model, sampled=sampled, design=des, quantized=q, certificate=cert,
+                          adc=spec.sensor.adc)
 
 
 def build(path: str | Path, **fixed_point) -> PipelineResult:

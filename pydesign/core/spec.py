@@ -14,7 +14,8 @@ import tomllib
 from pathlib import Path
 from typing import Annotated, Literal, Optional, Union
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import (BaseModel, ConfigDict, Field, ValidationError, field_validator, model_serializer,
+                      model_validator)
 
 from ..errors import DesignError
 
@@ -178,22 +179,49 @@ class Mode(_Strict):
         return v
 
 
+class SensorAdc(_Strict):
+    """``[sensor.adc]``: the sensor's linear ADC, for the header's
+    ``<PREFIX>_Y_FROM_ADC(counts)``: ``bits`` (counts 0 .. 2^bits - 1) and
+    ``span = [T0, T1]``, the temperature [degC] at count 0 and at full
+    scale (``T1 < T0`` for a falling characteristic, e.g. an NTC divider)."""
+
+    bits: int = Field(ge=2, le=24)
+    span: list[Num] = Field(min_length=2, max_length=2)
+
+    @model_validator(mode="after")
+    def _span(self):
+        if self.span[0] == self.span[1]:
+            raise ValueError(f"sensor.adc.span = {list(self.span)}: the temperatures at count 0 and at full "
+                             "scale must differ")
+        return self
+
+
 class Sensor(_Strict):
     """The temperature sensor: lag ``T`` [s] and DC gain ``gain`` [1]
     (``T dy/dt = gain * dtheta - y`` in deviations from ambient; eq. 5 has
-    ``gain = 1``; thermal models) and its reading range [degC] (used for
-    the state bounds)."""
+    ``gain = 1``; thermal models), its reading range [degC] (used for
+    the state bounds) and optionally its ADC (``adc``, :class:`SensorAdc`)."""
 
     T: Optional[Pos] = None
     gain: float = Field(default=1.0, gt=0.25, le=4.0, allow_inf_nan=False)
     min: Num = -20.0
     max: Num = 300.0
+    adc: Optional[SensorAdc] = None
 
     @model_validator(mode="after")
     def _range(self):
         if not self.min < self.max:
             raise ValueError("sensor min must be below max")
         return self
+
+    @model_serializer(mode="wrap")
+    def _dump(self, handler):
+        # no "adc" key when absent: the canonical dump (the hash of a dict
+        # spec) of a design without an ADC stays what it was
+        d = handler(self)
+        if self.adc is None and isinstance(d, dict):
+            d.pop("adc", None)
+        return d
 
 
 class Disturbance(_Strict):
