@@ -78,6 +78,60 @@ class SwitchedModel:
         return self.B.shape[2]
 
 
+def rc_network(G: np.ndarray, loss: np.ndarray, heater_node, heater_gain) -> tuple[np.ndarray, np.ndarray]:
+    """The RC network of paper eq. 4 (``C_i dθ_i/dt = sum_j K_ij θ_j + Bw u``)
+    from its conductances: the one builder of the network matrices
+    (``build`` and ``identify`` use it).
+
+    Parameters
+    ----------
+    G : ndarray (N, N) [W/K], symmetric node-to-node conductances (zero
+        diagonal).
+    loss : ndarray (N,) [W/K], conductance of each node to ambient.
+    heater_node : array of int (m,), node each heater heats.
+    heater_gain : array (m,) [1], fraction of each heater's power reaching
+        its node.
+
+    Returns
+    -------
+    K : ndarray (N, N) [W/K], ``G - diag(G 1 + loss)`` (symmetric).
+    Bw : ndarray (N, m) [W/W], heater gains in their nodes' rows.
+    """
+    K = G - np.diag(G.sum(axis=1) + loss)
+    Bw = np.zeros((len(loss), len(heater_gain)))
+    Bw[np.asarray(heater_node, dtype=int), np.arange(len(heater_gain))] = heater_gain
+    return K, Bw
+
+
+def thermal_ab(cap: np.ndarray, K: np.ndarray, Bw: np.ndarray, sensor_T: float, sensor_gain: float = 1.0,
+               extra_states: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Continuous ``(A, B)`` of one mode: the network ``(cap, K, Bw)`` of
+    :func:`rc_network` plus the sensor lag (eq. 5, ``T dy/dt = gain dθ_1 - y``).
+
+    Parameters
+    ----------
+    cap : ndarray (N,) [J/K], heat capacities.
+    K, Bw : ndarray (N, N) [W/K], (N, m) [W/W], from :func:`rc_network`.
+    sensor_T : float [s], sensor time constant; sensor_gain : float [1].
+    extra_states : int, zero rows/columns appended after the sensor (the
+        disturbance state of ``[disturbance]``, filled in by the caller).
+
+    Returns
+    -------
+    A : ndarray (n, n) [1/s], B : ndarray (n, m) [K/s/W], ``n = N + 1 +
+        extra_states``; states ``[dθ_1 .. dθ_N, dy, extra]``.
+    """
+    N = len(cap)
+    n = N + 1 + extra_states
+    A = np.zeros((n, n))
+    A[:N, :N] = K / cap[:, None]
+    # gain 1 keeps 1.0 / T exactly (byte-identical output for existing specs)
+    A[N, 0], A[N, N] = (1.0 / sensor_T if sensor_gain == 1.0 else sensor_gain / sensor_T), -1.0 / sensor_T
+    B = np.zeros((n, Bw.shape[1]))
+    B[:N] = Bw / cap[:, None]
+    return A, B
+
+
 def _thermal_mode(th, mode, sensor_T: float, sensor_gain: float = 1.0,
                   dist_node: str | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Paper eq. 4 + eq. 5 (sensor ``T dy/dt = gain dθ_1 - y``) for one mode:
@@ -92,11 +146,9 @@ def _thermal_mode(th, mode, sensor_T: float, sensor_gain: float = 1.0,
     for c in list(th.couplings) + list(mode.couplings):  # mode entries replace base ones
         i, j = idx[c.a], idx[c.b]
         G[i, j] = G[j, i] = c.g
-    n = N + 1 + (dist_node is not None)
-    A = np.zeros((n, n))
-    A[:N, :N] = (G - np.diag(G.sum(axis=1) + loss)) / Cap[:, None]
-    # gain 1 keeps 1.0 / T exactly (byte-identical output for existing specs)
-    A[N, 0], A[N, N] = (1.0 / sensor_T if sensor_gain == 1.0 else sensor_gain / sensor_T), -1.0 / sensor_T
+    K, Bw = rc_network(G, loss, [idx[h.node] for h in th.heaters],
+                       np.array([mode.heater_gain.get(h.name, h.gain) for h in th.heaters], dtype=float))
+    A, B = thermal_ab(Cap, K, Bw, sensor_T, sensor_gain, extra_states=int(dist_node is not None))
     if dist_node is not None:
         # w in K: the node's heat balance as if its surroundings were w warmer,
         # flux = G0 w with G0 the node's base conductance sum (same for every
@@ -105,9 +157,6 @@ def _thermal_mode(th, mode, sensor_T: float, sensor_gain: float = 1.0,
         i = idx[dist_node]
         G0 = th.loss[i] + sum(c.g for c in th.couplings if dist_node in (c.a, c.b))
         A[i, N + 1] = (G0 if G0 > 0 else 1.0) / Cap[i]
-    B = np.zeros((n, len(th.heaters)))
-    for h_i, h in enumerate(th.heaters):
-        B[idx[h.node], h_i] = mode.heater_gain.get(h.name, h.gain) / Cap[idx[h.node]]
     return A, B
 
 

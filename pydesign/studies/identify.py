@@ -42,10 +42,10 @@ from typing import Iterable, Sequence
 
 import numpy as np
 from scipy.optimize import least_squares
-from scipy.signal import lfilter
 
-from ..core import spec as _spec
+from ..core import model as _model, spec as _spec
 from ..atomic import atomic_file
+from . import plant as _plant
 from .data import Log, load_log
 from .toml_writer import document as _toml
 from ..errors import DesignError
@@ -317,52 +317,17 @@ def _mode_parts(net: _Net, p: np.ndarray, k: int):
     """Mode k: capacities (N,), symmetric conductance matrix K = G - diag(..)
     (N, N) [W/K], heater columns (N, m) [W/W]."""
     n = len(net.nodes)
-    cap = p[net.c_idx[k]]
-    K = np.zeros((n, n))
+    G = np.zeros((n, n))
     for i, j, q in net.g_idx[k]:
-        K[i, j] = K[j, i] = p[q]
-    K -= np.diag(K.sum(axis=1) + p[net.l_idx[k]])
-    Bw = np.zeros((n, len(net.heaters)))
-    Bw[net.heater_node, np.arange(len(net.heaters))] = p[net.h_idx[k]]
-    return cap, K, Bw
+        G[i, j] = G[j, i] = p[q]
+    K, Bw = _model.rc_network(G, p[net.l_idx[k]], net.heater_node, p[net.h_idx[k]])
+    return p[net.c_idx[k]], K, Bw
 
 
 def _continuous(net: _Net, p: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
     """(A (N+1, N+1) [1/s], B (N+1, m)) of mode k, same layout as model.build."""
     cap, K, Bw = _mode_parts(net, p, k)
-    n = len(cap)
-    T = p[net.t_idx]
-    A = np.zeros((n + 1, n + 1))
-    A[:n, :n] = K / cap[:, None]
-    A[n, 0], A[n, n] = 1.0 / T, -1.0 / T
-    B = np.zeros((n + 1, Bw.shape[1]))
-    B[:n] = Bw / cap[:, None]
-    return A, B
-
-
-def _phi1(x):
-    """(e^x - 1)/x, elementwise, stable near 0."""
-    x = np.asarray(x, float)
-    small = np.abs(x) < 1e-5
-    xs = np.where(small, 1.0, x)
-    return np.where(small, 1 + x / 2 + x * x / 6, np.expm1(xs) / xs)
-
-
-def _phi2(x):
-    """(e^x - 1 - x)/x^2 = exp[0, 0, x] (second divided difference)."""
-    x = np.asarray(x, float)
-    small = np.abs(x) < 1e-3
-    xs = np.where(small, 1.0, x)
-    return np.where(small, 0.5 + x / 6 + x * x / 24 + x ** 3 / 120, (np.expm1(xs) - xs) / xs ** 2)
-
-
-def _phi3(x):
-    """(e^x - 1 - x - x^2/2)/x^3 = exp[0, 0, 0, x]."""
-    x = np.asarray(x, float)
-    small = np.abs(x) < 1e-2
-    xs = np.where(small, 1.0, x)
-    return np.where(small, 1 / 6 + x / 24 + x * x / 120 + x ** 3 / 720,
-                    (np.expm1(xs) - xs - xs * xs / 2) / xs ** 3)
+    return _model.thermal_ab(cap, K, Bw, p[net.t_idx])
 
 
 def _sampled_modal(net: _Net, p: np.ndarray, k: int, Ts: float):
@@ -371,28 +336,7 @@ def _sampled_modal(net: _Net, p: np.ndarray, k: int, Ts: float):
     ``y+ = a y + phi . x_p + gam . u``. Same numbers as
     ``discretize.zoh`` of ``_continuous`` (tested)."""
     cap, K, Bw = _mode_parts(net, p, k)
-    sq = np.sqrt(cap)
-    lam, U = np.linalg.eigh(K / sq[:, None] / sq[None, :])
-    Tz = U.T * sq[None, :]
-    Tx = U / sq[:, None]
-    beta = Tz @ (Bw / cap[:, None])               # (N, m) modal input matrix [K/s/W]
-    h = Ts
-    b = lam * h
-    mu = np.exp(b)
-    Gz = beta * (h * _phi1(b))[:, None]
-    T = p[net.t_idx]
-    sa = -h / T                                    # sensor pole * h
-    a = math.exp(sa)
-    # c_i = int_0^h e^{s_y (h-s)} e^{lam_i s} ds;  d_i = int_0^h e^{s_y (h-s)} (e^{lam_i s}-1)/lam_i ds
-    c = h * a * _phi1(b - sa)
-    small = np.abs(b) < 1e-5
-    bs = np.where(small, 1.0, b)
-    dd = np.where(small, _phi2(sa) + b * _phi3(sa), (a * _phi1(b - sa) - _phi1(sa)) / bs)
-    d = h * h * dd
-    w0 = Tx[0] / T                                 # node 0 in modal coordinates, / T
-    phi = (w0 * c) @ Tz
-    gam = (w0 * d) @ beta
-    return mu, Tz, Tx, Gz, a, phi, gam
+    return _plant.modal_zoh(cap, K, Bw, p[net.t_idx], Ts)
 
 
 @dataclass
@@ -409,41 +353,18 @@ class _LogData:
 
 
 def _segments(mode: np.ndarray) -> list:
-    cut = np.flatnonzero(np.diff(mode)) + 1
-    starts = np.concatenate([[0], cut])
-    ends = np.concatenate([cut, [len(mode)]])
-    return [(int(s), int(e), int(mode[s])) for s, e in zip(starts, ends)]
+    return _plant.segments(mode)
 
 
 def _simulate(net: _Net, p: np.ndarray, ld: _LogData, x0: np.ndarray, Ts: float, cache=None):
     """Open-loop run: node-0 and sensor deviations from ambient [K], (L,) each."""
-    L = len(ld.u)
-    n = len(net.nodes)
-    th = np.empty(L)
-    ys = np.empty(L)
-    xp = np.array(x0[:n], float)
-    yv = float(x0[n])
     cache = {} if cache is None else cache
-    for s, e, k in ld.seg:
+
+    def mode(k):
         if k not in cache:
             cache[k] = _sampled_modal(net, p, k, Ts)
-        mu, Tz, Tx, Gz, a, phi, gam = cache[k]
-        us = ld.u[s:e]
-        g = us @ Gz.T
-        z0 = Tz @ xp
-        Z = np.empty((e - s + 1, n))
-        Z[0] = z0
-        for i in range(n):
-            Z[1:, i] = lfilter([1.0], [1.0, -mu[i]], g[:, i], zi=[mu[i] * z0[i]])[0]
-        X = Z @ Tx.T
-        w = X[:-1] @ phi + us @ gam
-        Y = np.empty(e - s + 1)
-        Y[0] = yv
-        Y[1:] = lfilter([1.0], [1.0, -a], w, zi=[a * yv])[0]
-        th[s:e] = X[:-1, 0]
-        ys[s:e] = Y[:-1]
-        xp, yv = X[-1], Y[-1]
-    return th, ys
+        return cache[k]
+    return _plant.run_modal(mode, ld.seg, ld.u, x0)
 
 
 # --------------------------------------------------------------------------

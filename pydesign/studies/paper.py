@@ -61,6 +61,7 @@ from scipy.signal import lfilter, lfilter_zi
 
 from . import data as _data
 from . import identify as _identify
+from . import plant as _plant
 from . import score as _score
 from .toml_writer import value_exact as _tv
 from ..core import model as _model
@@ -206,17 +207,12 @@ def run_toy(seed: int = 0, cases=TOY_CASES) -> ToyResult:
             observers[T] = toy_pipeline(T)
         res = observers[T]
         Ts = res.model.Ts
-        Phi, Gam = res.sampled.Phi[0], res.sampled.Gamma[0][:, 0]
         N = int(round(TOY_T_END / Ts)) + 1
-        X = np.empty((N, 2))
-        x = np.zeros(2)
-        for k in range(N):
-            X[k] = x
-            x = Phi @ x + Gam * TOY_U
-        theta, yc = X[:, 0], X[:, 1]
+        u = np.full(N, TOY_U)
+        X = _plant.run(res.sampled.Phi, res.sampled.Gamma, np.zeros(N, np.int64), np.zeros(2), u[:, None]).x
+        theta, yc = X[:-1, 0], X[:-1, 1]
         rng = np.random.default_rng(seed + i)
         y = yc + rng.normal(0.0, math.sqrt(s2), N)
-        u = np.full(N, TOY_U)
         mb, mbc = _toy_observer_run(res, u, y), _toy_observer_run(res, u, yc)
         mf, mfc = modelfree(y, T, TOY_T0, Ts), modelfree(yc, T, TOY_T0, Ts)
         met = {"rms_sensor": _rms(y - theta), "rms_model_based": _rms(mb - theta),

@@ -343,6 +343,7 @@ def simulate_plant(model, n_steps: int, seed: int, index: int, mismatch: float =
     plant is the model with a per-mode relative error ``mismatch`` on the
     rows of the unmeasured states (see :class:`Grid`)."""
     from ...core.discretize import zoh
+    from .. import plant as _plant
 
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), 1, int(index)]))
     M, n = model.n_modes, model.n_states
@@ -376,25 +377,20 @@ def simulate_plant(model, n_steps: int, seed: int, index: int, mismatch: float =
         k += d
         if M > 1:
             mk = int((mk + rng.integers(1, M)) % M)
-    u = np.empty((n_steps, len(u_on)))
-    yc = np.empty(n_steps)
-    th = np.empty(n_steps)
     on = True
-    ei = model.estimate_index
-    for k in range(n_steps):
-        y = float(C @ x) + amb
+
+    def thermostat(k, x, y):
+        nonlocal on
+        y = y + amb
         if y < sp - 2.0:
             on = True
         elif y > sp + 2.0:
             on = False
-        uk = u_on if on else u_off
-        u[k] = uk
-        yc[k] = y
-        th[k] = x[ei] + amb
-        mk = modes[k]
-        x = Phi[mk] @ x + Gam[mk] @ uk
-    return Truth(name=f"sim{index}", modes=modes, u=u, y_clean=yc, theta=th,
-                 ambient=np.full(n_steps, amb), start=start)
+        return u_on if on else u_off
+
+    run = _plant.run(np.array(Phi), np.array(Gam), modes, x, policy=thermostat, c=C)
+    return Truth(name=f"sim{index}", modes=modes, u=run.u, y_clean=run.y + amb,
+                 theta=run.x[:-1, model.estimate_index] + amb, ambient=np.full(n_steps, amb), start=start)
 
 
 def measure(truth: Truth, noise: float, adc_bits: int, sensor_lo: float, sensor_hi: float,
