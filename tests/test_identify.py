@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pydesign.studies import data, identify
+from pydesign.studies import data, identify, plant
 from pydesign.core import discretize, model, spec
 from pydesign.errors import DesignError
 
@@ -71,24 +71,26 @@ def _template(text=TRUE, changes=START):
 
 def sim_log(sp, name, n, schedule, seed, noise=0.1, x0=None, amb=22.0, heater=True):
     """Closed-loop-ish excitation (thermostat 120..190 degC with random 2 s
-    heater decisions in between) simulated with the package's own model."""
+    heater decisions in between) simulated with the package's own model
+    (``plant.run``: the generic loop, not identify's modal form)."""
     rng = np.random.default_rng(seed)
     d = discretize.discretize(model.build(sp))
     mode = np.concatenate([np.full(int(round(s / sp.Ts)), k) for k, s in schedule])
     mode = np.concatenate([mode, np.full(max(n - len(mode), 0), mode[-1])])[:n]
-    x = np.zeros(d.Phi.shape[1]) if x0 is None else np.array(x0, float)
-    th, ys, u = np.empty(n), np.empty(n), np.zeros(n)
+    x0 = np.zeros(d.Phi.shape[1]) if x0 is None else np.array(x0, float)
     on = 1.0
-    for k in range(n):
-        th[k], ys[k] = x[0], x[-1]
+
+    def lamp(k, x, y):
+        nonlocal on
         if x[0] + amb > 190:
             on = 0.0
         elif x[0] + amb < 120:
             on = 1.0
         elif k % 20 == 0:
             on = float(rng.random() < 0.5)
-        u[k] = 600.0 * on if heater else 0.0
-        x = d.Phi[mode[k]] @ x + d.Gamma[mode[k]] @ u[k:k + 1]
+        return [600.0 * on if heater else 0.0]
+    run = plant.run(d.Phi, d.Gamma, mode, x0, policy=lamp)
+    th, ys, u = run.x[:-1, 0], run.x[:-1, -1], run.u[:, 0]
     return data.Log(name=name, t=np.arange(n) * sp.Ts, mode=mode.astype(np.int64), u=u[:, None],
                     y=ys + amb + rng.normal(0.0, noise, n), ambient=np.full(n, amb),
                     theta_true=th + amb, columns=())
@@ -158,6 +160,12 @@ def test_simulate_matches_model(truth, logs):
     th_cold, _ = identify.simulate(truth, logs[0])  # cold: at the first (noisy) readings
     assert np.max(np.abs(th_cold - th)) < 0.1
     assert np.sqrt(np.mean((ys - logs[0].y) ** 2)) < 0.12  # the added 0.1 K noise
+    # the generic loop runs open loop on the recorded inputs too (u xor policy)
+    d = discretize.discretize(model.build(truth))
+    run = plant.run(d.Phi, d.Gamma, logs[0].mode, np.zeros(3), logs[0].u)
+    np.testing.assert_allclose(run.x[:-1, 0] + logs[0].ambient, th, atol=1e-8)
+    with pytest.raises(ValueError, match="exactly one of u and policy"):
+        plant.run(d.Phi, d.Gamma, logs[0].mode, np.zeros(3), logs[0].u, policy=lambda k, x, y: [0.0])
 
 
 # --------------------------------------------------------------- recovery

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from pydesign.core import discretize, pipeline, reference
+from pydesign.studies import plant as _plant
 from pydesign.studies.data import to_int
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -13,19 +14,10 @@ FUSER = ROOT / "examples" / "fuser.toml"
 TOY = ROOT / "examples" / "toy.toml"
 
 
-def plant(sampled, x0, modes, u, a):
-    """Exact sampled plant in absolute temperatures: (x (N+1, n), y (N,))."""
-    Phi, Gam = sampled.Phi, sampled.Gamma
-    n = Phi.shape[1]
-    one = np.ones(n)
-    x = np.array(x0, float)
-    xs, ys = [x], []
-    for k in range(len(modes)):
-        ys.append(float(sampled.C[0] @ x))
-        mk = modes[k]
-        x = Phi[mk] @ x + Gam[mk] @ u[k] + (np.eye(n) - Phi[mk]) @ one * a[k]
-        xs.append(x)
-    return np.array(xs), np.array(ys)
+def plant(sampled, x0, modes, u):
+    """Exact sampled plant (``plant.run``), ambient 0: (x (N+1, n), y (N,))."""
+    run = _plant.run(sampled.Phi, sampled.Gamma, modes, x0, u, c=sampled.C[0])
+    return run.x, run.y
 
 
 def schedule(rng, n_steps, n_modes, dwell=(20, 400)):
@@ -36,23 +28,13 @@ def schedule(rng, n_steps, n_modes, dwell=(20, 400)):
 
 
 def controlled_run(r, rng, n_steps, amb=24.0, setpoint=180.0):
-    """Plant under an on/off lamp controller (keeps y in the declared range)."""
+    """Plant under an on/off lamp controller (keeps y in the declared range),
+    from ambient; absolute temperatures [degC]."""
     s = r.sampled
-    n = s.Phi.shape[1]
     modes = schedule(rng, n_steps, r.model.n_modes)
-    x = np.full(n, amb)
-    u = np.zeros((n_steps, 1))
-    a = np.full(n_steps, amb)
-    xs, ys = [x], []
-    one = np.ones(n)
-    for k in range(n_steps):
-        y = float(s.C[0] @ x)
-        ys.append(y)
-        u[k, 0] = 750.0 if y < setpoint else 0.0
-        mk = modes[k]
-        x = s.Phi[mk] @ x + s.Gamma[mk] @ u[k] + (np.eye(n) - s.Phi[mk]) @ one * a[k]
-        xs.append(x)
-    return modes, u, np.array(ys), a, np.array(xs)
+    run = _plant.run(s.Phi, s.Gamma, modes, np.zeros(s.Phi.shape[1]), c=s.C[0],
+                     policy=lambda k, x, y: [750.0 if y + amb < setpoint else 0.0])
+    return modes, run.u, run.y + amb, np.full(n_steps, amb), run.x + amb
 
 
 @pytest.fixture(scope="module")
@@ -67,7 +49,7 @@ def test_float_observer_converges_on_exact_plant_toy():
     modes = np.zeros(N, dtype=int)
     u = rng.uniform(0, 250, (N, 1))
     a = np.zeros(N)
-    xs, y = plant(r.sampled, [60.0, 10.0], modes, u, a)
+    xs, y = plant(r.sampled, [60.0, 10.0], modes, u)
     est, xo = reference.run_float(r.quantized, y[0], modes, u, y, a)
     err = np.abs(xo[:N] - xs[:N])
     assert err[0].max() > 10  # started wrong ...
