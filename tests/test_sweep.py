@@ -266,7 +266,7 @@ def test_settling_times():
     err = np.zeros((2, 20))
     err[0, 10:14] = 5.0           # settles 2 s after the switch at 10
     err[1, 0:10] = 5.0            # never settles in the first segment
-    t, uns = sweep.engine._settling(err, modes, Ts, band=1.0, win=1)
+    t, uns = sweep.points._settling(err, modes, Ts, band=1.0, win=1)
     assert t.tolist() == [[0.0, 2.0], [5.0, 0.0]]
     assert uns.tolist() == [[False, False], [True, False]]
 

@@ -4,7 +4,8 @@ from __future__ import annotations
 from pathlib import Path
 
 from ...errors import DesignError
-from .engine import Grid, SweepResult, parse_list, run_sweep
+from .engine import SweepResult, run_sweep
+from .grid import Grid, parse_list
 from .recommend import _cfg_short, _cfg_text, configs, cost_key, meets
 from .report import write_outputs
 

@@ -3,7 +3,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from .engine import SweepResult, _nominal, _rows, int_inputs, quantize_point, simulate_batch
+from .batch import simulate_batch
+from .datasets import int_inputs
+from .engine import SweepResult, _nominal, _rows
+from .points import quantize_point
 
 
 def trace_picks(res: SweepResult) -> tuple:

@@ -9,7 +9,11 @@ from pathlib import Path
 
 import numpy as np
 
-from .engine import Grid, SweepResult, int_inputs, make_trajectories, quantize_point, simulate_batch
+from .batch import simulate_batch
+from .datasets import int_inputs, make_trajectories
+from .engine import SweepResult
+from .grid import Grid
+from .points import quantize_point
 
 
 # ======================================================== recommendation

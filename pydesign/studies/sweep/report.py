@@ -11,7 +11,9 @@ from pathlib import Path
 import numpy as np
 
 from ...errors import DesignError
-from .engine import DITHER_MIN, FIELDS, ROUNDOFF_FACTOR, SweepResult, _nominal, _rows, scale_region
+from .engine import SweepResult, _nominal, _rows
+from .grid import DITHER_MIN, FIELDS, ROUNDOFF_FACTOR
+from .points import scale_region
 from .figures import _trace_figure
 from .recommend import _cfg_text, _short, configs, cost_key, error_budget, meets
 
@@ -147,6 +149,32 @@ def _fmt(v, f="{:.3g}"):
     return str(v)
 
 
+def _per_realization(res: SweepResult, plt, height: float, curve, title: str, ylabel: str, after=None):
+    """A figure with one panel per realization and one curve per speed over
+    the coefficient word length (log y) at the nominal state bits, ADC and
+    noise: ``curve(ax, rows, colour, speed)`` draws the rows (sorted by
+    coefficient bits); ``after(ax)`` adds to each panel; ``title`` is
+    formatted with the realization."""
+    g, nom = res.grid, _nominal(res)
+    fig, axs = plt.subplots(1, len(g.realizations), figsize=(6.2 * len(g.realizations), height), squeeze=False,
+                            sharey=True)
+    cmap = plt.get_cmap("viridis")
+    for ax, real in zip(axs[0], g.realizations):
+        for i, s in enumerate(g.speeds):
+            rs = sorted(_rows(res, speed=s, realization=real, state_bits=nom["state_bits"],
+                              adc_bits=nom["adc_bits"], noise_c=nom["noise_c"]), key=lambda r: r["coef_bits"])
+            curve(ax, rs, cmap(i / max(1, len(g.speeds) - 1)), s)
+        if after is not None:
+            after(ax)
+        ax.set_yscale("log")
+        ax.set_xlabel("coefficient word length [bits]")
+        ax.set_title(title.format(real))
+        ax.grid(True, which="both", alpha=0.3)
+    axs[0][0].set_ylabel(ylabel)
+    axs[0][0].legend(fontsize=8)
+    return fig
+
+
 def build_report(res: SweepResult) -> str:
     """The self-contained HTML report (figures embedded)."""
     import matplotlib
@@ -246,48 +274,30 @@ def build_report(res: SweepResult) -> str:
 
     # ---------------------------------------------------- error vs bits
     rep.heading("Error vs coefficient word length, per observer speed")
-    fig, axs = plt.subplots(1, len(g.realizations), figsize=(6.2 * len(g.realizations), 4.2), squeeze=False,
-                            sharey=True)
-    cmap = plt.get_cmap("viridis")
-    for ax, real in zip(axs[0], g.realizations):
-        for i, s in enumerate(g.speeds):
-            rs = sorted(_rows(res, speed=s, realization=real, state_bits=nom["state_bits"],
-                              adc_bits=nom["adc_bits"], noise_c=nom["noise_c"]), key=lambda r: r["coef_bits"])
-            col = cmap(i / max(1, len(g.speeds) - 1))
-            xs = [r["coef_bits"] for r in rs if r["rms_c"] is not None]
-            ys = [r["rms_c"] for r in rs if r["rms_c"] is not None]
-            if xs:
-                ax.plot(xs, ys, "-", color=col, label=f"speed {s:g}")
-            for r in rs:
-                if r["rms_c"] is not None:
-                    ax.plot(r["coef_bits"], r["rms_c"], "o" if r["certified"] else "x", color=col,
-                            mfc=col if r["certified"] else "none", ms=6)
-        ax.axhline(g.target_rms, color="r", ls="--", lw=1, label=f"target {g.target_rms:g}")
-        ax.set_yscale("log")
-        ax.set_xlabel("coefficient word length [bits]")
-        ax.set_title(f"{real} realization")
-        ax.grid(True, which="both", alpha=0.3)
-    axs[0][0].set_ylabel("RMS estimation error [degC]")
-    axs[0][0].legend(fontsize=8)
+
+    def rms_curve(ax, rs, col, s):
+        xs = [r["coef_bits"] for r in rs if r["rms_c"] is not None]
+        ys = [r["rms_c"] for r in rs if r["rms_c"] is not None]
+        if xs:
+            ax.plot(xs, ys, "-", color=col, label=f"speed {s:g}")
+        for r in rs:
+            if r["rms_c"] is not None:
+                ax.plot(r["coef_bits"], r["rms_c"], "o" if r["certified"] else "x", color=col,
+                        mfc=col if r["certified"] else "none", ms=6)
+
+    fig = _per_realization(res, plt, 4.2, rms_curve, "{} realization", "RMS estimation error [degC]",
+                           after=lambda ax: ax.axhline(g.target_rms, color="r", ls="--", lw=1,
+                                                       label=f"target {g.target_rms:g}"))
     rep.figure(fig, f"RMS error vs true temperature ({nom['state_bits']}-bit states, noise {nom['noise_c']:g} "
                     f"degC, ADC {nom['adc_bits']} bits); o certified, x not certified")
 
-    fig, axs = plt.subplots(1, len(g.realizations), figsize=(6.2 * len(g.realizations), 4.0), squeeze=False,
-                            sharey=True)
-    for ax, real in zip(axs[0], g.realizations):
-        for i, s in enumerate(g.speeds):
-            rs = sorted(_rows(res, speed=s, realization=real, state_bits=nom["state_bits"],
-                              adc_bits=nom["adc_bits"], noise_c=nom["noise_c"]), key=lambda r: r["coef_bits"])
-            rs = [r for r in rs if r["ff_max_c"] is not None]
-            if rs:
-                ax.plot([r["coef_bits"] for r in rs], [max(r["ff_max_c"], 1e-9) for r in rs], "o-",
-                        color=cmap(i / max(1, len(g.speeds) - 1)), label=f"speed {s:g}")
-        ax.set_yscale("log")
-        ax.set_xlabel("coefficient word length [bits]")
-        ax.set_title(f"{real}: max |fixed - float|")
-        ax.grid(True, which="both", alpha=0.3)
-    axs[0][0].set_ylabel("degC")
-    axs[0][0].legend(fontsize=8)
+    def ff_curve(ax, rs, col, s):
+        rs = [r for r in rs if r["ff_max_c"] is not None]
+        if rs:
+            ax.plot([r["coef_bits"] for r in rs], [max(r["ff_max_c"], 1e-9) for r in rs], "o-",
+                    color=col, label=f"speed {s:g}")
+
+    fig = _per_realization(res, plt, 4.0, ff_curve, "{}: max |fixed - float|", "degC")
     rep.figure(fig, "Fixed-point vs float64 observer (same data): the quantization's own error")
 
     # ---------------------------------------------------- Pareto
