@@ -257,7 +257,7 @@ def make_parser() -> argparse.ArgumentParser:
     f.add_argument("train", nargs="+", help="training logs (CSV with theta_true_c)")
     f.add_argument("--out", required=True, help="output folder: model.toml, <prefix>/, fit.json, report.html")
     f.add_argument("--config", help="template design file (mode names, ranges, prefix, fixed point); "
-                                    "default: a 5-mode fuser template")
+                                    "default: the bundled examples/fuser_template.toml (5 modes)")
     f.set_defaults(fn=cmd_fit)
     c = sub.add_parser("check", help="build generated C and compare with the integer model")
     c.add_argument("dir", help="an emitted folder (pydesign generate --out DIR)")

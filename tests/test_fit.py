@@ -208,7 +208,9 @@ def test_modes_seen_only_in_startup_share_the_base_parameters(small_fit):
     (an override fitted there went to 0 loss and ran high in later warm-ups)."""
     from pydesign.studies import fit
 
-    template = _spec.parse(fit.DEFAULT_TEMPLATE, "default")
+    from pydesign.resources import example
+
+    template, _ = _spec.load(example(fit.DEFAULT_TEMPLATE))   # the bundled default
     logs = fit.load_training(TRAIN, template)
     sec = fit.mode_seconds(logs, len(template.modes))
     assert sec[0] == 0.0 and np.all(sec[1:] >= fit.MIN_MODE_S)

@@ -41,7 +41,8 @@ def installed(tmp_path_factory):
     whl = next((tmp / "dist").glob("pydesign-*.whl"))
     names = set(zipfile.ZipFile(whl).namelist())
     for need in ("pydesign/_examples/fuser.toml", "pydesign/_examples/toy.toml",
-                 "pydesign/_examples/data/public_set3.csv", "pydesign/_examples/data/public_train_1.csv",
+                 "pydesign/_examples/fuser_template.toml", "pydesign/_examples/data/public_set3.csv",
+                 "pydesign/_examples/data/public_train_1.csv",
                  "pydesign/_templates/observer.c.j2", "pydesign/_templates/init_thermal.toml",
                  "pydesign/_c_runtime/pd_fixed.h", "pydesign/studies/replay.py"):
         assert need in names, need
@@ -72,6 +73,11 @@ def test_demo_and_init_from_the_wheel(installed):
     r = _run([exe, "demo", "--out", "demo", "--steps", "5000"], work, env=env)
     for key in ("certificate: CERTIFIED", "bit-exact  : PASS", "trace      : public_set3"):
         assert key in r.stdout, r.stdout
+    # fit's default template (no --config) is the bundled file
+    r = _run([py, "-c", "from pydesign.studies import fit; from pydesign.core import spec; "
+              "from pydesign.resources import example; "
+              "print(len(spec.load(example(fit.DEFAULT_TEMPLATE))[0].modes))"], work, env=env)
+    assert r.stdout.strip() == "5", r.stdout
     for kind in ("thermal", "statespace"):
         _run([exe, "init", f"--{kind}", f"{kind}.toml"], work, env=env)
         r = _run([exe, "generate", f"{kind}.toml", "--out", f"gen_{kind}"], work, env=env)

@@ -111,8 +111,10 @@ def thermal_ab(cap: np.ndarray, K: np.ndarray, Bw: np.ndarray, sensor_T: float, 
     Parameters
     ----------
     cap : ndarray (N,) [J/K], heat capacities.
-    K, Bw : ndarray (N, N) [W/K], (N, m) [W/W], from :func:`rc_network`.
-    sensor_T : float [s], sensor time constant; sensor_gain : float [1].
+    K : ndarray (N, N) [W/K], from :func:`rc_network`.
+    Bw : ndarray (N, m) [W/W], from :func:`rc_network`.
+    sensor_T : float [s], sensor time constant.
+    sensor_gain : float [1], sensor DC gain.
     extra_states : int, zero rows/columns appended after the sensor (the
         disturbance state of ``[disturbance]``, filled in by the caller).
 

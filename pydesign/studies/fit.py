@@ -60,70 +60,13 @@ from ..core import pipeline as _pipeline
 from ..core import quantize as _quantize
 from ..core import regions as _regions
 from ..core import spec as _spec
+from .. import resources as _resources
 from ..errors import DesignError
 
 #: The default 5-mode fuser template (mode names and ids, ranges, prefix,
-#: fixed point, start values of the fit); ``--config`` replaces it.
-DEFAULT_TEMPLATE = """name = "fuser unit"
-Ts = 0.1
-
-[thermal]
-nodes = ["roller", "pressure", "frame"]
-C = [70.0, 90.0, 600.0]
-loss = [0.4, 0.05, 0.5]
-couplings = [
-  { a = "roller", b = "pressure", g = 0.5 },
-  { a = "roller", b = "frame", g = 0.1 },
-  { a = "pressure", b = "frame", g = 0.9 },
-]
-heaters = [{ name = "lamp", node = "roller", gain = 0.85, min = 0.0, max = 750.0 }]
-
-[[modes]]
-name = "warmup"
-loss = { roller = 0.3 }
-couplings = [{ a = "roller", b = "pressure", g = 0.4 }]
-
-[[modes]]
-name = "standby"
-
-[[modes]]
-name = "rotation"
-loss = { roller = 0.7 }
-couplings = [{ a = "roller", b = "pressure", g = 1.7 }]
-
-[[modes]]
-name = "feeding"
-loss = { roller = 1.4 }
-couplings = [{ a = "roller", b = "pressure", g = 1.8 }]
-
-[[modes]]
-name = "off"
-heater_gain = { lamp = 0.0 }
-
-[sensor]
-T = 4.0
-min = -20.0
-max = 300.0
-
-[ambient]
-source = "runtime"
-value = 25.0
-min = 0.0
-max = 45.0
-
-[region]
-type = "ellipse"
-c = 0.4
-ra = 0.36
-rb = 0.4
-
-[fixed_point]
-state_bits = 32
-coef_bits = 32
-
-[c]
-prefix = "fuser_obs"
-"""
+#: fixed point, start values of the fit), a bundled example file;
+#: ``--config`` replaces it.
+DEFAULT_TEMPLATE = "fuser_template.toml"
 
 MIN_MODE_S = 60.0          # a mode needs this much data after start-up to get its own parameters
 MIN_LOG_S = 240.0          # a training log shorter than this cannot show start-up + steady modes
@@ -455,11 +398,7 @@ def fit(train_paths: Sequence[str | Path], config: str | Path | None = None,
     say = progress or (lambda m: None)
     t_start = time.perf_counter()
     timings, notes = {}, []
-    if config is None:
-        text = DEFAULT_TEMPLATE
-        template = _spec.parse(text, "default fuser template")
-    else:
-        template, _ = _spec.load(config)
+    template, _ = _spec.load(config if config is not None else _resources.example(DEFAULT_TEMPLATE))
     if template.thermal is None:
         raise DesignError(f"{config}: fit needs a [thermal] template")
     train = load_training(train_paths, template)

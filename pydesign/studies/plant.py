@@ -58,9 +58,11 @@ def run(Phi: np.ndarray, Gamma: np.ndarray, modes: np.ndarray, x0: np.ndarray, u
 
     Parameters
     ----------
-    Phi : ndarray (M, n, n), Gamma : ndarray (M, n, m)
-        Sampled modes (``discretize.SampledModel.Phi`` / ``.Gamma``, or a
-        perturbed copy for a mismatched plant).
+    Phi : ndarray (M, n, n)
+        Sampled modes' transition matrices (``discretize.SampledModel.Phi``,
+        or a perturbed copy for a mismatched plant).
+    Gamma : ndarray (M, n, m) [K per input unit]
+        Their input matrices (``SampledModel.Gamma``).
     modes : array of int (K,), mode id of each step.
     x0 : array (n,) [K], initial state.
     u : array (K, m) [input units], the inputs (open loop); or None with
@@ -154,9 +156,12 @@ def modal_zoh(cap: np.ndarray, K: np.ndarray, Bw: np.ndarray, T: float, Ts: floa
 
     Parameters
     ----------
-    cap : ndarray (N,) [J/K]; K : ndarray (N, N) [W/K] symmetric;
-    Bw : ndarray (N, m) [W/W] -- the network of ``model.rc_network``.
-    T : float [s], sensor time constant; Ts : float [s], sampling period.
+    cap : ndarray (N,) [J/K], heat capacities.
+    K : ndarray (N, N) [W/K], symmetric conductance matrix.
+    Bw : ndarray (N, m) [W/W], heater gains (``K, Bw`` from
+        ``model.rc_network``).
+    T : float [s], sensor time constant.
+    Ts : float [s], sampling period.
 
     Returns
     -------
@@ -187,8 +192,16 @@ def modal_zoh(cap: np.ndarray, K: np.ndarray, Bw: np.ndarray, T: float, Ts: floa
 
 
 def segments(modes: np.ndarray) -> list:
-    """Runs of constant mode: ``[(start, end, mode), ...]`` covering
-    ``range(len(modes))`` (``modes`` (L,) int)."""
+    """Runs of constant mode.
+
+    Parameters
+    ----------
+    modes : array of int (L,), mode id of each step.
+
+    Returns
+    -------
+    list of (start, end, mode id), covering ``range(L)`` in order.
+    """
     cut = np.flatnonzero(np.diff(modes)) + 1
     starts = np.concatenate([[0], cut])
     ends = np.concatenate([cut, [len(modes)]])
