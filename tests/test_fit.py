@@ -135,7 +135,7 @@ def test_bad_logs_exit_2(tmp_path, capsys, case, msg):
 
 ROOT = __import__("pathlib").Path(__file__).resolve().parents[1]
 TRAIN = [ROOT / "examples" / "data" / f"public_train_{i}.csv" for i in (1, 2)]
-SMALL = {"nodes": [1, 2], "overrides": ["loss0"], "struct_grid": [(0.2, 8.0)],
+SMALL = {"nodes": [1, 2], "overrides": ["loss0"], "layer": [False], "struct_grid": [(0.2, 8.0)],
          "alpha_T": [0.2], "fast_T": [8.0], "disturbance": [False, True], "objectives": ["min_gain", "h2"],
          "noise_scales": [1.0]}
 
@@ -223,3 +223,35 @@ def test_modes_seen_only_in_startup_share_the_base_parameters(small_fit):
     sp = _spec.parse((out / "model.toml").read_text())
     assert sp.modes[0].loss == {} and sp.modes[0].couplings == [] and sp.modes[0].C == {}
     assert any("share the base parameters: warmup" in n for n in fr.notes)
+
+
+def test_surface_layer_template_and_region_scale():
+    """The surface-layer structure: a thin sensed node 0 ahead of the
+    template's heated node 0 (heater stays there), the template's per-mode
+    node-0 losses on the layer; its fast pole scales the region grid up."""
+    from pydesign.studies import fit
+
+    template = _spec.parse(fit.DEFAULT_TEMPLATE, "default")
+    T = 4.0
+    t = fit.layer_template(template, T)
+    th = t.thermal
+    assert list(th.nodes) == [
+        "surface", "roller", "pressure", "frame"]
+    assert th.C[0] == pytest.approx(template.thermal.C[0] / 10) and th.C[1:] == template.thermal.C
+    assert th.heaters[0].node == "roller" and th.loss[0] == 0.0 and th.loss[1:] == template.thermal.loss
+    g = th.couplings[0]
+    assert (g.a, g.b) == ("surface", "roller") and th.C[0] / g.g == pytest.approx(T / 8, rel=1e-3)
+    assert t.modes[2].loss == {"surface": 0.7} and t.modes[2].couplings == template.modes[2].couplings
+    mdl = _model.build(t)
+    assert mdl.state_names[0] == "surface" and mdl.C[0, 4] == 1.0 and mdl.estimate_index == 0
+    assert fit.region_scale(template, T) == 1.0        # the sensor lag is the fastest scale
+    fast = max(np.max(np.abs(np.linalg.eigvals(a))) for a in mdl.A)
+    s = fit.region_scale(t, T)
+    assert s > 1 and s * max(fit.FAST_T) / T == pytest.approx(1.5 * fast)
+    # a template whose node 0 is already called "surface" gets a distinct name
+    t2 = fit.layer_template(fit._paper._with(template, thermal={
+        **template.thermal.model_dump(exclude_none=True), "nodes": ["surface", "pressure", "frame"],
+        "couplings": [{"a": "surface", "b": "pressure", "g": 0.5}],
+        "heaters": [{"name": "lamp", "node": "surface", "gain": 0.85, "max": 750.0}]},
+        modes=[{"name": m.name} for m in template.modes]), T)
+    assert list(t2.thermal.nodes)[:2] == ["surface_", "surface"]

@@ -12,13 +12,15 @@ never by a constant tuned on one machine:
    it lowers the reading's residual on the held-out folds (else ``g = 1``).
 3. **Folds**: leave-one-log-out when every log visits every mode, else
    time-blocked halves of every log.
-4. **Structure**: for N = 1 .. (template nodes) thermal nodes and two sets of
-   per-mode overrides (the template's, or node 0's loss only), the network
+4. **Structure**: for N = 1 .. (template nodes) thermal nodes, with and
+   without a surface layer as the sensed node (:func:`layer_template`), and
+   two sets of per-mode overrides (the template's, or node 0's loss only), the network
    is fitted (``identify.identify``, sensor fixed) on each fold's training
    part; an observer is designed for each of a few regions and scored on the
    held-out part (RMS after start-up, ``score.py``). The regions are tied
    to the unit's own time scale: guaranteed decay ``alpha`` and fastest pole
-   ``fast`` as multiples of ``1/T``. A mode with less than ``MIN_MODE_S``
+   ``fast`` as multiples of ``1/T`` (scaled up when the fitted plant has a
+   faster pole, :func:`region_scale`). A mode with less than ``MIN_MODE_S``
    of training data after the start-up window (typically warm-up, seen only
    at the start of every log) gets no thermal override: it shares the base
    parameters (:func:`sparse_modes`) -- validation, which does not score
@@ -224,16 +226,23 @@ class Candidate:
     score: float = math.nan     # validation RMS after start-up [K] (nan: failed)
     per_fold: list = field(default_factory=list)
     note: str = ""
+    layer: bool = False         # a surface layer node ahead of the template's node 0 (layer_template)
 
     def label(self) -> str:
         r = self.region
         obj = self.objective + (f"(process noise x{self.noise_scale:g})" if self.objective == "h2" else "")
-        return (f"N={self.nodes} overrides={self.overrides} disturbance={'yes' if self.disturbance else 'no'} "
+        return (f"N={self.nodes}{' surface-layer' if self.layer else ''} overrides={self.overrides} "
+                f"disturbance={'yes' if self.disturbance else 'no'} "
                 f"region=ellipse(c={r['c']:.4g},ra={r['ra']:.4g},rb={r['rb']:.4g}) {obj}")
 
+    @property
+    def struct(self) -> tuple:
+        """The network structure: (layer, nodes, overrides)."""
+        return (self.layer, self.nodes, self.overrides)
+
     def key(self) -> tuple:
-        return (self.nodes, self.overrides, self.disturbance, self.region["c"], self.region["ra"],
-                self.objective, self.noise_scale)
+        return (self.layer, self.nodes, self.overrides, self.disturbance, self.region["c"],
+                self.region["ra"], self.objective, self.noise_scale)
 
 
 def region_from(alpha: float, fast: float) -> dict:
@@ -242,6 +251,49 @@ def region_from(alpha: float, fast: float) -> dict:
     c, ra = (alpha + fast) / 2, (fast - alpha) / 2
     return {"type": "ellipse", "c": float(f"{c:.6g}"), "ra": float(f"{ra:.6g}"),
             "rb": float(f"{c:.6g}")}
+
+
+def layer_template(template, T: float):
+    """The template with a thin surface layer as the sensed node 0.
+
+    Physical reading: the thermistor and the thermocouple touch the roller's
+    surface, which is a thin layer on the heated body (the template's node
+    0): the lamp heats the body and the surface follows it with a short lag,
+    while a contact that starts with a mode (the pressure roller's nip,
+    paper) cools the surface first. The template's per-mode loss of node 0
+    moves to the layer (contact losses act on the surface); per-mode
+    couplings stay where the template puts them. Its base loss is 0 (fixed:
+    a loss of the layer and one of the body are the same to the data, the
+    strict final fit refuses the pair). Start values: a tenth of node 0's
+    capacity, a conductance giving a lag of ``T / 8``
+    (the sensor lag sets the time scale); the fit refines them and
+    validation decides whether the layer is kept."""
+    th = template.thermal
+    n0 = th.nodes[0]
+    name = "surface"
+    while name in th.nodes:
+        name += "_"
+    cs = th.C[0] / 10.0
+    raw = template.model_dump(exclude_none=True)
+    raw["thermal"]["nodes"] = [name] + list(th.nodes)
+    raw["thermal"]["C"] = [cs] + list(th.C)
+    raw["thermal"]["loss"] = [0.0] + list(th.loss)   # its own base loss is the body's (confounded)
+    raw["thermal"]["couplings"] = ([{"a": name, "b": n0, "g": float(f"{cs / (T / 8.0):.4g}")}]
+                                   + [c.model_dump(exclude_none=True) for c in th.couplings])
+    for m in raw["modes"]:
+        if n0 in m.get("loss", {}):
+            m["loss"] = {(name if k == n0 else k): v for k, v in m["loss"].items()}
+    return _spec.Spec.model_validate(raw)
+
+
+def region_scale(spec, T: float) -> float:
+    """Factor on the region grid's fastest poles (``FAST_T / T``) so that the
+    fastest grid region reaches 1.5x the plant's fastest pole (a fast,
+    weakly observable pole, e.g. a surface layer, cannot be slowed down
+    into a slower region); 1 when the sensor lag is the fastest scale."""
+    A = _model.build(spec).A
+    fast = max(float(np.max(np.abs(np.linalg.eigvals(a)))) for a in A)
+    return max(1.0, 1.5 * fast * T / max(FAST_T))
 
 
 def mode_seconds(logs, n_modes: int, startup: float = _score.STARTUP_S) -> np.ndarray:
@@ -500,23 +552,26 @@ def fit(train_paths: Sequence[str | Path], config: str | Path | None = None,
     Nt = len(template.thermal.nodes)
     node_list = list(grid.get("nodes", range(1, Nt + 1)))
     over_list = list(grid.get("overrides", ("template", "loss0")))
+    layer_list = list(grid.get("layer", (False, True)))
     struct_grid = grid.get("struct_grid", STRUCT_GRID)
-    fold_models, fold_levels = {}, {}
+    tl = layer_template(tm, T)
+    tmpl_of = {False: tm, True: tl}
+    fold_models, fold_levels, scale = {}, {}, {}
     cands = []
 
     def validate(c: Candidate) -> Candidate:
         runs, per = [], []
         for f, (tr, ho) in enumerate(fls):
-            ir = fold_models.get((c.nodes, c.overrides, f))
+            ir = fold_models.get(c.struct + (f,))
             if ir is None:
                 c.note = "fold fit failed"
                 return c
             try:
-                lv = fold_levels.get((c.nodes, c.overrides, f)) if c.objective == "h2" else None
+                lv = fold_levels.get(c.struct + (f,)) if c.objective == "h2" else None
                 if c.objective == "h2" and lv is None:
-                    lv = fold_levels[(c.nodes, c.overrides, f)] = noise_levels(ir, corr(tr), T, g, Ts)
-                sp = observer_spec(tm, ir, T, g, c.disturbance, c.region, c.objective, lv,
-                                   c.noise_scale)
+                    lv = fold_levels[c.struct + (f,)] = noise_levels(ir, corr(tr), T, g, Ts)
+                sp = observer_spec(tmpl_of[c.layer], ir, T, g, c.disturbance, c.region,
+                                   c.objective, lv, c.noise_scale)
                 F, G, e = float_observer(sp)
             except DesignError as err:
                 c.note = f"fold {f + 1}: {str(err)[:160]}"
@@ -528,34 +583,42 @@ def fit(train_paths: Sequence[str | Path], config: str | Path | None = None,
         c.per_fold = per
         return c
 
-    for N in node_list:
-        for ov in over_list:
-            if ov == "loss0" and (N == 1 or not any(m.couplings or m.C for m in template.modes)):
-                continue   # one node lumps the couplings into the losses: same as the template
-            ok = True
-            for f, (tr, ho) in enumerate(fls):
-                say(f"structure N = {N}, overrides {ov}: network fit on fold {f + 1}/{len(fls)}")
-                # as the final fit (unidentifiable parameters pruned or refused);
-                # a fold too short for that keeps every parameter instead
+    for ly, n, ov in [(ly, n, ov) for ly in layer_list for n in node_list for ov in over_list]:
+        N = n + ly   # with a layer: the layer + the template's first n nodes
+        tn = tmpl_of[ly]
+        if ov == "loss0" and (N == 1 or not any(m.couplings or m.C for m in tn.modes)):
+            continue   # one node lumps the couplings into the losses: same as the template
+        st = (ly, N, ov)
+        what = f"N = {N}{' (surface layer)' if ly else ''}, overrides {ov}"
+        ok = True
+        for f, (tr, ho) in enumerate(fls):
+            say(f"structure {what}: network fit on fold {f + 1}/{len(fls)}")
+            # as the final fit (unidentifiable parameters pruned or refused);
+            # a fold too short for that keeps every parameter instead
+            try:
+                fold_models[st + (f,)] = fit_network(tn, corr(tr), N, ov, strict=True, shared=shared)
+            except DesignError:
                 try:
-                    fold_models[(N, ov, f)] = fit_network(tm, corr(tr), N, ov, strict=True,
-                                                              shared=shared)
-                except DesignError:
-                    try:
-                        fold_models[(N, ov, f)] = fit_network(tm, corr(tr), N, ov, strict=False,
-                                                              shared=shared)
-                    except DesignError as e:
-                        notes.append(f"N = {N}, overrides {ov}, fold {f + 1}: {e}")
-                        ok = False
-                        break
-            if not ok:
-                continue
-            for at, ft in struct_grid:
-                c = validate(Candidate(N, ov, False, region_from(at / T, ft / T), "feasibility"))
-                cands.append(c)
-            best = min((c.score for c in cands if c.nodes == N and c.overrides == ov
-                        and math.isfinite(c.score)), default=math.nan)
-            say(f"structure N = {N}, overrides {ov}: best validation RMS {best:.3f} K")
+                    fold_models[st + (f,)] = fit_network(tn, corr(tr), N, ov, strict=False,
+                                                         shared=shared)
+                except DesignError as e:
+                    notes.append(f"{what}, fold {f + 1}: {e}")
+                    ok = False
+                    break
+        if not ok:
+            continue
+        try:
+            scale[st] = max(region_scale(fold_models[st + (f,)].spec, T) for f in range(len(fls)))
+        except DesignError as e:   # e.g. a fold fit with a pole too fast for Ts
+            notes.append(f"{what}: {e}")
+            continue
+        for at, ft in struct_grid:
+            c = validate(Candidate(N, ov, False, region_from(at / T, scale[st] * ft / T),
+                                   "feasibility", layer=ly))
+            cands.append(c)
+        best = min((c.score for c in cands if c.struct == st and math.isfinite(c.score)),
+                   default=math.nan)
+        say(f"structure {what}: best validation RMS {best:.3f} K")
     timings["structure_s"] = time.perf_counter() - t0
     ok = [c for c in cands if math.isfinite(c.score)]
     if not ok:
@@ -567,30 +630,33 @@ def fit(train_paths: Sequence[str | Path], config: str | Path | None = None,
     ranked = sorted(ok, key=lambda c: c.score)
     structs = []
     for c in ranked:
-        if (c.nodes, c.overrides) not in structs:
-            structs.append((c.nodes, c.overrides))
+        if c.struct not in structs:
+            structs.append(c.struct)
     done = {c.key() for c in cands}
-    for N, ov in structs[:1]:
+    for ly, N, ov in structs[:1]:
+        st = (ly, N, ov)
         for dist in grid.get("disturbance", (False, True)):
-            say(f"observer grid for N = {N}, overrides {ov}, disturbance {'yes' if dist else 'no'}")
+            say(f"observer grid for N = {N}{' (surface layer)' if ly else ''}, overrides {ov}, "
+                f"disturbance {'yes' if dist else 'no'}")
             for at in grid.get("alpha_T", ALPHA_T):
                 for ft in grid.get("fast_T", FAST_T):
-                    c = Candidate(N, ov, dist, region_from(at / T, ft / T), "feasibility")
+                    c = Candidate(N, ov, dist, region_from(at / T, scale[st] * ft / T),
+                                  "feasibility", layer=ly)
                     if c.key() not in done:
                         done.add(c.key())
                         cands.append(validate(c))
-            okd = [c for c in cands if (c.nodes, c.overrides, c.disturbance) == (N, ov, dist)
+            okd = [c for c in cands if (c.struct, c.disturbance) == (st, dist)
                    and math.isfinite(c.score)]
             if okd:
                 b = min(okd, key=lambda c: c.score)
                 for obj in grid.get("objectives", OBJECTIVES):
                     for sc in (grid.get("noise_scales", NOISE_SCALES) if obj == "h2" else (1.0,)):
-                        c = Candidate(N, ov, dist, b.region, obj, sc)
+                        c = Candidate(N, ov, dist, b.region, obj, sc, layer=ly)
                         if c.key() not in done:
                             done.add(c.key())
                             cands.append(validate(c))
                 # the best objective setting on the next best regions too
-                okd = [c for c in cands if (c.nodes, c.overrides, c.disturbance) == (N, ov, dist)
+                okd = [c for c in cands if (c.struct, c.disturbance) == (st, dist)
                        and math.isfinite(c.score)]
                 top = min(okd, key=lambda c: c.score)
                 regs = []
@@ -598,7 +664,7 @@ def fit(train_paths: Sequence[str | Path], config: str | Path | None = None,
                     if c.region not in regs and c.region != top.region:
                         regs.append(c.region)
                 for reg in regs[:2]:
-                    c = Candidate(N, ov, dist, reg, top.objective, top.noise_scale)
+                    c = Candidate(N, ov, dist, reg, top.objective, top.noise_scale, layer=ly)
                     if c.key() not in done:
                         done.add(c.key())
                         cands.append(validate(c))
@@ -617,12 +683,13 @@ def fit(train_paths: Sequence[str | Path], config: str | Path | None = None,
     full_models = {}
     winner = result = text = ident = None
     for c in sorted(ok, key=cost):
-        st = (c.nodes, c.overrides)
+        st = c.struct
         if st not in full_models:
-            say(f"final network fit on all logs: N = {c.nodes}, overrides {c.overrides}")
+            say(f"final network fit on all logs: N = {c.nodes}"
+                f"{' (surface layer)' if c.layer else ''}, overrides {c.overrides}")
             try:
-                full_models[st] = fit_network(tm, corr(train), c.nodes, c.overrides, strict=True,
-                                              ftol=1e-8, shared=shared)
+                full_models[st] = fit_network(tmpl_of[c.layer], corr(train), c.nodes, c.overrides,
+                                              strict=True, ftol=1e-8, shared=shared)
             except DesignError as e:
                 full_models[st] = e
         ir = full_models[st]
@@ -635,8 +702,8 @@ def fit(train_paths: Sequence[str | Path], config: str | Path | None = None,
         say(f"pipeline for {c.label()}")
         try:
             lv = noise_levels(ir, corr(train), T, g, Ts) if c.objective == "h2" else None
-            sp = observer_spec(tm, ir, T, g, c.disturbance, c.region, c.objective, lv,
-                               c.noise_scale)
+            sp = observer_spec(tmpl_of[c.layer], ir, T, g, c.disturbance, c.region, c.objective,
+                               lv, c.noise_scale)
             txt = model_toml(sp, template, c, ir, sensor, train, fold_kind)
             res = _paper.run_design_text(txt, "model.toml")
         except DesignError as e:
@@ -656,9 +723,9 @@ def fit(train_paths: Sequence[str | Path], config: str | Path | None = None,
     # validation traces of the winner (fold models), training score of the final model
     val_runs, traces = [], {}
     for f, (tr, ho) in enumerate(fls):
-        sp = observer_spec(tm, fold_models[(winner.nodes, winner.overrides, f)], T, g,
+        sp = observer_spec(tmpl_of[winner.layer], fold_models[winner.struct + (f,)], T, g,
                            winner.disturbance, winner.region, winner.objective,
-                           fold_levels.get((winner.nodes, winner.overrides, f)), winner.noise_scale)
+                           fold_levels.get(winner.struct + (f,)), winner.noise_scale)
         F, G, e = float_observer(sp)
         for lg in ho:
             est = run_observer(F, G, e, lg)
@@ -698,7 +765,8 @@ def model_toml(sp, template, c: Candidate, ir, sensor: dict, train, fold_kind: s
               f"Sensor: T dy/dt = gain * dtheta - y, T = {sensor['T_s']:.4g} s, gain = "
               f"{sensor['gain']:.4g} ({sensor['model']} chosen on held-out folds).",
               f"Chosen by validation ({fold_kind}, RMS after the first 60 s of each held-out log): "
-              f"N = {c.nodes} nodes, per-mode overrides: {c.overrides}, disturbance state: "
+              f"N = {c.nodes} nodes{' (node 0 a surface layer on the heated body)' if c.layer else ''}, "
+              f"per-mode overrides: {c.overrides}, disturbance state: "
               f"{'yes' if c.disturbance else 'no'}, objective {c.objective},",
               f"  region c - ra = {c.region['c'] - c.region['ra']:.4g} rad/s (guaranteed decay), "
               f"c + ra = {c.region['c'] + c.region['ra']:.4g} rad/s (fastest pole); "
