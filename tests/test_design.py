@@ -581,6 +581,61 @@ def test_structured_hessian_matches_finite_differences():
     assert np.max(np.abs(H - Hn)) < 1e-6 * np.max(np.abs(H))
 
 
+def test_structured_schur_matrix_primal_dual():
+    """The primal-dual (HKM) Schur matrix ``<A_i, T1 A_j T2>`` with two
+    different matrices equals the one from materialised ``A_i``."""
+    from pydesign.core import sdp
+
+    rng = np.random.default_rng(1)
+    n, N = 3, 7
+    pr = sdp.Problem()
+    pr.sym_group("P", n); pr.sym_group("R", n); pr.vec_group("Y", n); pr.vec_group("m", 1)
+
+    def terms(k):
+        out = []
+        for _ in range(k):
+            G, H = rng.standard_normal((N, n)), rng.standard_normal((N, n))
+            out += [(G, H), (H, G)]
+        return out
+    U, V = rng.standard_normal((n, N, 2)), rng.standard_normal((n, N, 2))
+    U2, V2 = rng.standard_normal((1, N, 3)), rng.standard_normal((1, N, 3))
+    pr.add(sdp.Lmi(N, 50 * np.eye(N), sym={"P": terms(2), "R": terms(1)},
+                   vec={"Y": (U, V), "m": (U2, V2)}))
+    pr.add(sdp.Lmi(N, 50 * np.eye(N), sym={"R": terms(1), "P": terms(1)}, vec={"m": (U2, V2)}))
+    A = [[pr.evaluate(l, e) - l.C0 for e in np.eye(pr.nx)] for l in pr.lmis]
+
+    def spd():
+        X = rng.standard_normal((N, N))
+        return X @ X.T + np.eye(N)
+    T1, T2 = [spd(), spd()], [spd(), spd()]
+    g, H = pr._hessian(T1, T2)
+    Hd = np.array([[sum(np.trace(A[j][a] @ T1[j] @ A[j][b] @ T2[j]) for j in range(2))
+                    for b in range(pr.nx)] for a in range(pr.nx)])
+    gd = np.array([sum(np.trace(A[j][a] @ T1[j]) for j in range(2)) for a in range(pr.nx)])
+    assert np.max(np.abs(H - Hd)) < 1e-12 * np.max(np.abs(Hd))
+    assert np.max(np.abs(g - gd)) < 1e-12 * np.max(np.abs(gd))
+
+
+def test_primal_dual_solver_small_sdp():
+    """``solve_pd`` on a small SDP with a known optimum: minimise ``-t``
+    subject to ``A - t I >= 0`` (optimum ``lambda_min(A)``)."""
+    from pydesign.core import sdp
+
+    rng = np.random.default_rng(2)
+    X = rng.standard_normal((6, 6))
+    Am = X @ X.T + 0.5 * np.eye(6)
+    pr = sdp.Problem()
+    pr.vec_group("t", 1)
+    I = np.eye(6)[None] / np.sqrt(2.0)
+    pr.add(sdp.Lmi(6, Am, vec={"t": (I, -I)}))
+    pr.add(sdp.Lmi(1, np.array([[100.0]]), vec={"t": (np.ones((1, 1, 1)) / np.sqrt(2),
+                                                     np.ones((1, 1, 1)) / np.sqrt(2))}))
+    r = pr.solve_pd(np.array([-1.0]), np.array([0.0]), tau0=1.0,
+                    gap_tol=lambda v: 1e-7 * max(1.0, abs(v)), res_tol=1e-7)
+    assert r.status == "converged", r.status
+    assert abs(r.x[0] - np.linalg.eigvalsh(Am)[0]) < 1e-6
+
+
 def test_detectable_mode_is_kept_and_certified():
     """An unobservable but stable eigenvalue inside the region is kept as it
     is (warning); the design is still verified with one common P."""

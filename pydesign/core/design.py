@@ -1272,6 +1272,9 @@ DEEP_REL = 1e-8
 #: strictly feasible, so a capped run still gives a verified (if not the
 #: smallest) gain; the status names the gap bound reached
 MAX_NEWTON_II = 300
+#: iteration cap of the primal-dual phase I (n = 20: 16 iterations, n = 40:
+#: ~85; the barrier path needed 49 / 159 Newton steps)
+MAX_NEWTON_I = 300
 
 
 def _region_terms(Lr: np.ndarray, Mr: np.ndarray, D: np.ndarray, C: np.ndarray, sign: float):
@@ -1384,9 +1387,10 @@ def solve_region_structured(drifts: np.ndarray, C: np.ndarray, region: Region,
     def deep(x):
         return x[it_] < -(margin + DEEP_REL * np.linalg.norm(pr.smat("P", x), 2))
 
-    r1 = pr.solve(c, x0, tau0=TAU0_I / max(1e-12, abs(x0[it_])), stop=deep,
-                  gap_tol=lambda v: 0.5 * abs(v) + 1e-12, time_limit=time_limit)
-    status = f"phase I {r1.status} after {r1.iters} Newton steps"
+    # phase I by the primal-dual method (stops on the primal slack alone)
+    r1 = pr.solve_pd(c, x0, tau0=TAU0_I / max(1e-12, abs(x0[it_])), stop=deep,
+                     max_iter=MAX_NEWTON_I, time_limit=time_limit)
+    status = f"phase I (primal-dual) {r1.status} after {r1.iters} iterations"
     x = r1.x
     if x is None or not x[it_] < -margin:
         tval = float("nan") if x is None else float(x[it_])

@@ -182,6 +182,11 @@ class _AugEllipsoid:
         self.z0 = starts
         self.R = np.asarray(rows, float) * s[None, :]          # r' z = (r s)' (z / s)
         K = len(self.R)
+        from .quantize import STRUCTURED_ELLIPSOID_MIN_STATES
+
+        self.structured = n2 >= STRUCTURED_ELLIPSOID_MIN_STATES
+        if self.structured:     # quantize.structured_ellipsoid: no GB-sized cvxpy KKT
+            return
         Q = cp.Variable((n2, n2), symmetric=True)
         mu = cp.Variable((M, d), nonneg=True)
         t = cp.Variable(K)
@@ -202,6 +207,11 @@ class _AugEllipsoid:
     def solve(self, lam: float) -> np.ndarray | None:
         import cvxpy as cp
 
+        if self.structured:
+            from .quantize import structured_ellipsoid
+
+            out = structured_ellipsoid(self.At, self.H, self.z0, lam, self.R.T @ self.R)
+            return None if out is None else self.verify(lam, *out)
         self.om.value = 1.0 - lam
         try:
             with warnings.catch_warnings():
@@ -237,7 +247,8 @@ def switched_bound(es: ErrorSystem, rows: np.ndarray, scale: np.ndarray, rho: fl
     s = 2.0 ** np.round(np.log2(s))
     sdp = _AugEllipsoid(es, rows, s, solver)
     best = None
-    for f in (0.7, 0.4, 0.2, 0.1):
+    # large models: one decay rate (each structured solve costs seconds)
+    for f in ((0.7, 0.4, 0.2, 0.1) if not sdp.structured else (0.4,)):
         lam = 1.0 - (1.0 - rho ** 2) * f
         b = sdp.solve(lam)
         if b is not None:

@@ -26,6 +26,7 @@ for ``coef * 2**(fv[j] - f_x[i] - shift[k,i])``. All rows use the old state.
 from __future__ import annotations
 
 import math
+import time
 import warnings
 from dataclasses import dataclass
 
@@ -260,6 +261,9 @@ class _EllipsoidSDP:
                   / s[:, None] for k in range(M)]
         d = self.H[0].shape[1]
         self.z0 = [(y * np.ones(n) - xc) / s for y in (y_lo, y_hi)]
+        self.structured = n >= STRUCTURED_ELLIPSOID_MIN_STATES
+        if self.structured:      # no cvxpy problem (its KKT needs GBs at n = 40)
+            return
         Q = cp.Variable((n, n), symmetric=True)
         mu = cp.Variable((M, d), nonneg=True)
         t = cp.Variable(n)
@@ -284,6 +288,10 @@ class _EllipsoidSDP:
         on ``|xa_i|`` (n,), or None if the solution does not verify."""
         import cvxpy as cp
 
+        if self.structured:
+            out = structured_ellipsoid(self.Ft, self.H, self.z0, lam,
+                                       np.diag(np.asarray(weights, float)))
+            return None if out is None else self.verify(lam, *out)
         self.om.value, self.wts.value = 1.0 - lam, np.asarray(weights, float)
         try:
             with warnings.catch_warnings():  # "inaccurate" is fine: verified below
@@ -307,6 +315,120 @@ class _EllipsoidSDP:
         if not np.all(np.isfinite(r)):
             return None
         return np.maximum(np.abs(self.xc - r), np.abs(self.xc + r))
+
+
+#: from this many states on, the invariant-ellipsoid SDPs go through the
+#: structured barrier solver (``sdp``); below, cvxpy + CLARABEL (the shipped
+#: examples' exact path)
+STRUCTURED_ELLIPSOID_MIN_STATES = 9
+#: relative duality-gap bound at which the structured ellipsoid solve stops
+ELLIPSOID_GAP = 5e-3
+
+
+def structured_ellipsoid(A: np.ndarray, H, z0, lam: float, Wobj: np.ndarray,
+                         time_limit: float = 60.0):
+    """Invariant ellipsoid ``{z : z' Q z <= 1}`` for ``z+ = A_k z + H_k d``,
+    ``|d_j| <= 1``, by the structured barrier solver of ``sdp`` in the shape
+    variable ``X = Q^-1``: the S-procedure condition of
+    :func:`checked_invariant_ellipsoid` is, by a Schur complement and the
+    congruence ``diag(X, I, I)``, the LMI (linear in ``X`` and ``mu_k``)::
+
+        [[lam X, 0,          X A_k'],
+         [0,     diag(mu_k), H_k'  ],   >= 0,   lam + sum(mu_k) <= 1,
+         [A_k X, H_k,        X     ]]
+
+    and ``z0 in E`` is ``[[1, z0'], [z0, X]] >= 0``; the objective
+    ``trace(Wobj X)`` is linear (``Wobj = diag(w)``: the weighted squared
+    semi-axes ``(Q^-1)_ii``). No ``N^2 x N^2`` KKT block: memory stays
+    ``O(n^4)`` floats for ``n`` states (cvxpy + CLARABEL needed > 3 GB at
+    ``n = 40``). Both phases by the primal-dual method ``sdp.solve_pd``:
+    phase I (slack ``t`` on the mode LMIs from ``X = alpha I``, stopped at
+    ``t < -margin``), then the objective to a gap of ``ELLIPSOID_GAP``;
+    margins ``1e-6 (1 - lam)`` as in the cvxpy form.
+
+    A (M, n, n), H sequence of (n, d), z0 sequence of (n,), Wobj (n, n)
+    symmetric >= 0. Returns ``(Q (n, n), mu (M, d))`` UNVERIFIED (the caller
+    checks them with :func:`checked_invariant_ellipsoid`), or None."""
+    from . import sdp
+
+    M, n, _ = A.shape
+    d = H[0].shape[1]
+    N = 2 * n + d
+    om = 1.0 - lam
+    delta = 1e-6 * om
+    J0 = np.zeros((N, n)); J0[:n] = np.eye(n)
+    J2 = np.zeros((N, n)); J2[n + d:] = np.eye(n)
+    alpha = max(1.0, 2.0 * max(float(z @ z) for z in z0))
+    kappa = 1e4 * alpha
+    r2 = 1.0 / np.sqrt(2.0)
+
+    def build(with_t: bool):
+        pr = sdp.Problem()
+        pr.sym_group("X", n)
+        for k in range(M):
+            pr.vec_group(f"mu{k}", d)
+        if with_t:
+            pr.vec_group("t", 1)
+        I = np.eye(n)
+        pr.add(sdp.Lmi(n, kappa * I, sym={"X": [(I, -I)]}, name="X<=kI"))
+        for z in z0:
+            Jz = np.zeros((n + 1, n)); Jz[1:] = I
+            C0 = np.zeros((n + 1, n + 1)); C0[0, 0] = 1.0; C0[0, 1:] = z; C0[1:, 0] = z
+            pr.add(sdp.Lmi(n + 1, C0, sym={"X": [(Jz, Jz)]}, name="start"))
+        for k in range(M):
+            C0 = np.zeros((N, N))
+            C0[n + d:, n:n + d] = H[k]
+            C0[n:n + d, n + d:] = H[k].T
+            C0 -= delta * np.eye(N)
+            U = np.zeros((d, N, 1))
+            for j in range(d):
+                U[j, n + j, 0] = r2
+            vec = {f"mu{k}": (U, U.copy())}
+            if with_t:
+                vec["t"] = (np.eye(N)[None] * r2, np.eye(N)[None] * r2)
+            JA = J2 @ A[k]
+            pr.add(sdp.Lmi(N, C0, sym={"X": [(J0, lam * J0), (J2, J2), (JA, J0), (J0, JA)]},
+                           vec=vec, name=f"mode{k}"))
+            pr.add(sdp.Lmi(1, np.array([[om * (1 - 1e-5)]]),
+                           vec={f"mu{k}": (np.full((d, 1, 1), r2), np.full((d, 1, 1), -r2))},
+                           name=f"sum{k}"))
+        return pr
+
+    q = n * (n + 1) // 2
+    ia, ib = np.triu_indices(n)
+    pr = build(True)
+    x0 = np.zeros(pr.nx)
+    x0[:q] = (alpha * np.eye(n))[ia, ib]
+    x0[q:q + M * d] = om * (1 - 1e-5) / (2.0 * d)
+    worst = 0.0
+    for lmi in pr.lmis:
+        if lmi.name.startswith("mode"):
+            worst = max(worst, -float(np.linalg.eigvalsh(pr.evaluate(lmi, x0))[0]))
+    x0[-1] = worst + 1.0
+    c = np.zeros(pr.nx); c[-1] = 1.0
+    cpu0 = time.process_time()
+    r1 = pr.solve_pd(c, x0, tau0=1.0 / max(1e-12, x0[-1]), stop=lambda x: x[-1] < -delta,
+                  time_limit=time_limit)
+    if r1.x is None or not r1.x[-1] < -delta:
+        return None
+    pr2 = build(False)
+    x = r1.x[:-1].copy()
+    W = 0.5 * (Wobj + Wobj.T)
+    c2 = np.zeros(pr2.nx)
+    c2[:q] = np.where(ia == ib, 1.0, 2.0) * W[ia, ib]
+    obj0 = float(c2 @ x)
+    r2_ = pr2.solve_pd(c2, x, tau0=pr2.nu() / max(obj0, 1e-300), max_iter=200,
+                    gap_tol=lambda v: ELLIPSOID_GAP * abs(v),
+                    time_limit=max(1.0, time_limit - (time.process_time() - cpu0)))
+    if r2_.x is not None:
+        x = r2_.x
+    X = pr2.smat("X", x)
+    try:
+        Q = np.linalg.inv(X)
+    except np.linalg.LinAlgError:
+        return None
+    mu = x[q:q + M * d].reshape(M, d)
+    return 0.5 * (Q + Q.T), mu
 
 
 def _response_size(F, G, lo, hi, y_lo, y_hi, xc, blocks: int = 400) -> np.ndarray:
@@ -357,7 +479,9 @@ def ellipsoid_bound(F: np.ndarray, G: np.ndarray, lo: np.ndarray, hi: np.ndarray
         sdp = _EllipsoidSDP(F, G, lo, hi, y_lo, y_hi, xc,
                             _response_size(F, G, lo, hi, y_lo, y_hi, xc), solver)
         found = []
-        for f in (0.9, 0.7, 0.5, 0.3, 0.15):
+        # large models: two decay rates (each structured solve costs seconds)
+        grid = (0.9, 0.7, 0.5, 0.3, 0.15) if not sdp.structured else (0.7, 0.3)
+        for f in grid:
             lam = 1.0 - (1.0 - rho ** 2) * f
             b = sdp.solve(lam, np.ones(n))
             if b is not None:

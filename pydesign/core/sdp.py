@@ -23,6 +23,15 @@ Cholesky factorisation of each LMI succeeds), so a phase-I problem can stop
 as soon as the slack variable is negative, and an optimisation can stop at a
 prescribed duality-gap bound ``nu / tau`` (``nu`` = total LMI size). The
 results are still verified independently by the caller.
+
+``Problem.solve_pd`` is a primal-dual interior-point method on the same
+structure (HKM direction: the Schur matrix ``<A_i, S^-1 A_j Z>`` is formed
+by the same products as the barrier Hessian with the dual ``Z`` on one
+side), used for phase I of the design (n = 20: 16 instead of 49 steps) and
+for the invariant-ellipsoid state bounds of ``quantize``. Its dual residual
+has a rounding floor on badly scaled problems (the design's ``min_gain``
+phase, ``P`` spread over 1e5: it stalled above the optimum, 2-6x larger
+``L'PL`` than the barrier path), which is why ``min_gain`` keeps the barrier.
 """
 from __future__ import annotations
 
@@ -33,6 +42,7 @@ import numpy as np
 import scipy.linalg as sla
 
 TAU_STEP = 10.0
+#: barrier centring steps before the primal-dual method (0: none)
 _DEBUG = False
 
 
@@ -134,68 +144,97 @@ class Problem:
 
     def _newton(self, x, c, tau, want_hess=True):
         """Barrier value, gradient, Hessian at x; None if x is infeasible."""
-        nx = self.nx
-        g = tau * c.copy()
-        H = np.zeros((nx, nx)) if want_hess else None
+        out = self._factor(x)
+        if out is None:
+            return None
         val = tau * float(c @ x)
-        acc = {}
+        for _, Lc, _ in out:
+            val -= 2.0 * float(np.sum(np.log(np.diag(Lc))))
+        Ts = [T for _, _, T in out]
+        g, H = self._hessian(Ts, Ts if want_hess else None)
+        return val, tau * c - g, H
+
+    def _factor(self, x):
+        """Per LMI ``(S, chol(S), S^-1)``; None if some ``S`` is not PD."""
+        out = []
         for lmi in self.lmis:
             S = self.evaluate(lmi, x)
             try:
                 Lc = np.linalg.cholesky(S)
             except np.linalg.LinAlgError:
                 return None
-            val -= 2.0 * float(np.sum(np.log(np.diag(Lc))))
-            T = np.linalg.inv(S)
-            T = 0.5 * (T + T.T)
+            Li = sla.solve_triangular(Lc, np.eye(lmi.N), lower=True, check_finite=False)
+            T = Li.T @ Li
+            out.append((S, Lc, 0.5 * (T + T.T)))
+        return out
+
+    def adjoint(self, Ts) -> np.ndarray:
+        """``A*(T)``: ``(<A_i, T_j>)_i`` summed over the LMIs (T_j (N_j, N_j))."""
+        g, _ = self._hessian(Ts, None)
+        return g
+
+    def _hessian(self, T1s, T2s):
+        """``g = A*(T1)`` and (if ``T2s``) ``H_ij = sum <A_i, T1 A_j T2>``:
+        the barrier Hessian for ``T1 = T2 = S^-1``, the HKM primal-dual
+        Schur matrix for ``T1 = S^-1``, ``T2 = Z``."""
+        nx = self.nx
+        g = np.zeros(nx)
+        want_hess = T2s is not None
+        H = np.zeros((nx, nx)) if want_hess else None
+        acc = {}
+        for j, lmi in enumerate(self.lmis):
+            T = T1s[j]
+            T2 = T2s[j] if want_hess else None
             # --- gradient
             for gname, terms in lmi.sym.items():
                 _, n, off, q = self.groups[gname]
                 W = sum(G.T @ T @ Hh for G, Hh in terms)
-                g[off:off + q] -= self._project(n, W)
+                g[off:off + q] += self._project(n, W)
             Wd = {}
             for gname, (_, _, Wf, Wtf, r) in lmi.flat.items():
                 _, nc, off, _ = self.groups[gname]
-                TWf, TWtf = T @ Wf, T @ Wtf
-                g[off:off + nc] -= (Wtf * TWf).sum(axis=0).reshape(nc, 2 * r).sum(axis=1)
-                Wd[gname] = (Wf, Wtf, TWf, TWtf, r)
+                TWf = T @ Wf
+                g[off:off + nc] += (Wtf * TWf).sum(axis=0).reshape(nc, 2 * r).sum(axis=1)
+                if want_hess:
+                    Wd[gname] = (Wf, Wtf, TWf, T2 @ Wtf, r)
             if not want_hess:
                 continue
             # --- sym-sym: one matrix product per pair of groups
             names = list(lmi.sym)
-            TG = {gn: [(T @ G, T @ Hh) for G, Hh in lmi.sym[gn]] for gn in names}
+            TG1 = {gn: [T @ G for G, _ in lmi.sym[gn]] for gn in names}
+            TG2 = {gn: [T2 @ G for G, _ in lmi.sym[gn]] for gn in names}
             for a_i, ga in enumerate(names):
                 for gb in names[a_i:]:
                     K2s, K1s = [], []
-                    for (G, Hh), (TGa, THa) in zip(lmi.sym[ga], TG[ga]):
-                        for (G2, H2), (TGb, THb) in zip(lmi.sym[gb], TG[gb]):
-                            K2s.append(Hh.T @ TGb)      # (na, nb)
-                            K1s.append(H2.T @ TGa)      # (nb, na)
+                    for (G, Hh), T2Ga in zip(lmi.sym[ga], TG2[ga]):
+                        for (G2, H2), T1Gb in zip(lmi.sym[gb], TG1[gb]):
+                            K2s.append(Hh.T @ T1Gb)     # (na, nb)
+                            K1s.append(H2.T @ T2Ga)     # (nb, na)
                     # stacked over all LMIs: ONE product per group pair at the end
                     acc.setdefault((ga, gb), ([], []))
                     acc[(ga, gb)][0].extend(K2s)
                     acc[(ga, gb)][1].extend(K1s)
-            # --- low-rank coordinates: <A_i, T A_j T> = tr((W_i'T W_j)(Wt_j'T Wt_i))
+            # --- low-rank coordinates: <A_i, T1 A_j T2> = sum (W_i'T1 W_j) * (Wt_i'T2 Wt_j)
             vnames = list(Wd)
             for a_i, ga in enumerate(vnames):
-                Wa, Wta, TWa, TWta, ra = Wd[ga]
+                Wa, Wta, TWa, T2Wta, ra = Wd[ga]
                 _, nca, offa, _ = self.groups[ga]
                 for gb in vnames[a_i:]:
-                    Wb, Wtb, TWb, TWtb, rb = Wd[gb]
+                    Wb, Wtb, TWb, T2Wtb, rb = Wd[gb]
                     _, ncb, offb, _ = self.groups[gb]
                     G1 = Wa.T @ TWb                                # (i r, j s)
-                    G2 = (Wtb.T @ TWta).T                          # (i r, j s)
+                    G2 = Wta.T @ T2Wtb                             # (i r, j s)
                     blk = (G1 * G2).reshape(nca, 2 * ra, ncb, 2 * rb).sum(axis=(1, 3))
                     H[offa:offa + nca, offb:offb + ncb] += blk
                     if gb != ga:
                         H[offb:offb + ncb, offa:offa + nca] += blk.T
-                # cross with sym groups: A*(T A_i T) = sum G' T W_i Wt_i' T H
+                # cross with sym groups: <A(E), T1 A_i T2> = <E, G' T1 W_i Wt_i' T2 H>
                 for gs in names:
                     _, n, offs, q = self.groups[gs]
                     Msum = 0.0
                     for G, Hh in lmi.sym[gs]:
                         A1 = (G.T @ TWa).reshape(n, nca, 2 * ra).transpose(1, 0, 2)
-                        A2 = (Hh.T @ TWta).reshape(n, nca, 2 * ra).transpose(1, 2, 0)
+                        A2 = (Hh.T @ T2Wta).reshape(n, nca, 2 * ra).transpose(1, 2, 0)
                         Msum = Msum + A1 @ A2                      # (nca, n, n)
                     cr = self._project(n, Msum)                    # (nca, q)
                     H[offa:offa + nca, offs:offs + q] += cr
@@ -215,7 +254,7 @@ class Problem:
                 H[offa:offa + qa, offb:offb + qb] += blk
                 if ga != gb:
                     H[offb:offb + qb, offa:offa + qa] += blk.T
-        return val, g, H
+        return g, H
 
     def _value(self, x, c, tau):
         val = tau * float(c @ x)
@@ -295,3 +334,117 @@ class Problem:
                                   nu / tau)
                 tau *= TAU_STEP
         return Result(x, "iteration limit", it, time.perf_counter() - t0, float(c @ x), nu / tau)
+
+    # ------------------------------------------------------- primal-dual
+    def solve_pd(self, c, x0, tau0=1.0, stop=None, gap_tol=None, max_iter=100,
+                 time_limit=600.0, res_tol=1e-4) -> Result:
+        """Minimise ``c'x`` subject to every ``S_j(x) >= 0`` by a primal-dual
+        interior-point method (HKM direction, Mehrotra's predictor-based
+        centring weight), from a strictly feasible ``x0``.
+
+        The dual is ``max -sum <C0_j, Z_j>`` subject to ``A*(Z) = c``,
+        ``Z_j >= 0``. The primal iterates stay strictly feasible (the step
+        keeps every ``S_j`` positive definite, checked by Cholesky), the dual
+        starts at the central-path guess ``Z_j = S_j^-1 / tau0`` and becomes
+        feasible as the dual steps approach 1. The Schur matrix
+        ``<A_i, S^-1 A_j Z>`` has the structure of the barrier Hessian (one
+        matrix product per group pair), so an iteration costs about one
+        barrier Newton step, and the weight is cut adaptively instead of by
+        a fixed ``TAU_STEP`` after each centring. Stops: ``stop(x)`` true
+        (checked after every step: a phase I needs the primal only), or
+        ``sum <S_j, Z_j> <= gap_tol(c'x)`` with the dual residual
+        ``|c - A*(Z)| <= res_tol (1 + |c|)`` ("converged"; ``gap`` is then
+        ``sum <S_j, Z_j>``, a gap bound only up to that residual).
+        ``time_limit``: CPU seconds."""
+        from threadpoolctl import threadpool_limits
+
+        with threadpool_limits(limits=1, user_api="blas"):
+            return self._solve_pd(c, x0, tau0, stop, gap_tol, max_iter, time_limit, res_tol)
+
+    def _solve_pd(self, c, x0, tau0, stop, gap_tol, max_iter, time_limit, res_tol) -> Result:
+        t0 = time.perf_counter()
+        c0 = time.process_time()
+        x = np.array(x0, dtype=float)
+        c = np.asarray(c, dtype=float)
+        nu = self.nu()
+        fac = self._factor(x)
+        if fac is None:
+            return Result(None, "start point infeasible", 0, time.perf_counter() - t0)
+        Z = [T / tau0 for _, _, T in fac]
+        cn = 1.0 + float(np.linalg.norm(c))
+        gap = float("nan")
+        status = "iteration limit"
+
+        def step_len(Lc, D):
+            """Largest a (capped at 1/0.98) with L L' + a D >= 0."""
+            Li = sla.solve_triangular(Lc, np.eye(Lc.shape[0]), lower=True, check_finite=False)
+            lam = float(np.linalg.eigvalsh(Li @ D @ Li.T)[0])
+            return 1.0 / 0.98 if lam >= -0.98 else -1.0 / lam
+
+        def dirs(smu, cf, g1):
+            """HKM direction for the target ``S Z = smu I``."""
+            dx = sla.cho_solve(cf, smu * g1 - c, check_finite=False)
+            dS, dZ = [], []
+            for j, lmi in enumerate(self.lmis):
+                T = fac[j][2]
+                D = self.evaluate(lmi, dx) - lmi.C0
+                dS.append(D)
+                Y = T @ D @ Z[j]
+                dZ.append(smu * T - Z[j] - 0.5 * (Y + Y.T))
+            return dx, dS, dZ
+
+        it = 0
+        while it < max_iter:
+            g1, H = self._hessian([T for _, _, T in fac], Z)
+            H = 0.5 * (H + H.T)
+            rd = c - self.adjoint(Z)
+            sz = sum(float(np.sum(S * Zj)) for (S, _, _), Zj in zip(fac, Z))
+            mu = sz / nu
+            gap = sz + abs(float(rd @ x))
+            if _DEBUG:
+                print(f"pd {it} obj {float(c @ x):.6g} mu {mu:.3g} |rd| {np.linalg.norm(rd):.3g}")
+            # the dual residual has a rounding floor (|Z| ~ mu S^-1 grows
+            # near the boundary): the test is on <S, Z> with |rd| small
+            if gap_tol is not None and np.linalg.norm(rd) <= res_tol * cn and \
+                    sz <= gap_tol(float(c @ x)):
+                status, gap = "converged", sz
+                break
+            it += 1
+            reg = 1e-13 * max(1.0, float(np.max(np.abs(np.diag(H)))))
+            try:
+                cf = sla.cho_factor(H + reg * np.eye(self.nx), lower=True, check_finite=False)
+                LZ = [np.linalg.cholesky(Zj) for Zj in Z]
+            except (np.linalg.LinAlgError, ValueError):
+                status = "numerical breakdown"
+                break
+            # predictor (target mu = 0) sets the centring weight sigma
+            dx, dS, dZ = dirs(0.0, cf, g1)
+            ap = min(1.0, min(step_len(Lc, D) for (_, Lc, _), D in zip(fac, dS)))
+            ad = min(1.0, min(step_len(Lz, D) for Lz, D in zip(LZ, dZ)))
+            saff = sum(float(np.sum((S + ap * Ds) * (Zj + ad * Dz)))
+                       for (S, _, _), Ds, Zj, Dz in zip(fac, dS, Z, dZ))
+            sigma = min(1.0, max(0.0, (saff / max(sz, 1e-300)) ** 3))
+            dx, dS, dZ = dirs(sigma * mu, cf, g1)
+            ap = min(1.0, 0.98 * min(step_len(Lc, D) for (_, Lc, _), D in zip(fac, dS)))
+            ad = min(1.0, 0.98 * min(step_len(Lz, D) for Lz, D in zip(LZ, dZ)))
+            xn = x + ap * dx
+            fn = self._factor(xn)
+            while fn is None and ap > 1e-12:       # rounding at the boundary: back off
+                ap *= 0.5
+                xn = x + ap * dx
+                fn = self._factor(xn)
+            if fn is None:
+                status = "lost feasibility"
+                break
+            x, fac = xn, fn
+            Z = [Zj + ad * Dz for Zj, Dz in zip(Z, dZ)]
+            Z = [0.5 * (Zj + Zj.T) for Zj in Z]
+            if stop is not None and stop(x):
+                return Result(x, "stopped", it, time.perf_counter() - t0, float(c @ x), gap)
+            if time.process_time() - c0 > time_limit:
+                status = "time limit"
+                break
+            if ap < 1e-10 and ad < 1e-10:
+                status = "stalled"
+                break
+        return Result(x, status, it, time.perf_counter() - t0, float(c @ x), gap)
