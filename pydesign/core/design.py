@@ -1387,10 +1387,20 @@ def solve_region_structured(drifts: np.ndarray, C: np.ndarray, region: Region,
     def deep(x):
         return x[it_] < -(margin + DEEP_REL * np.linalg.norm(pr.smat("P", x), 2))
 
-    # phase I by the primal-dual method (stops on the primal slack alone)
-    r1 = pr.solve_pd(c, x0, tau0=TAU0_I / max(1e-12, abs(x0[it_])), stop=deep,
-                     max_iter=MAX_NEWTON_I, time_limit=time_limit)
-    status = f"phase I (primal-dual) {r1.status} after {r1.iters} iterations"
+    if objective == "feasibility":
+        # primal-dual phase I (it stops on the primal slack alone)
+        r1 = pr.solve_pd(c, x0, tau0=TAU0_I / max(1e-12, abs(x0[it_])), stop=deep,
+                         max_iter=MAX_NEWTON_I, time_limit=time_limit)
+        how = "primal-dual"
+    else:
+        # min_gain starts from phase I's end point: the barrier path ends
+        # near its central path, the primal-dual one does not (measured at
+        # n = 10: the min_gain barrier then ended at a gap bound of 190 %
+        # of mu instead of 12 % within its step cap)
+        r1 = pr.solve(c, x0, tau0=TAU0_I / max(1e-12, abs(x0[it_])), stop=deep,
+                      gap_tol=lambda v: 0.5 * abs(v) + 1e-12, time_limit=time_limit)
+        how = "barrier"
+    status = f"phase I ({how}) {r1.status} after {r1.iters} steps"
     x = r1.x
     if x is None or not x[it_] < -margin:
         tval = float("nan") if x is None else float(x[it_])
