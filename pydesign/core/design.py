@@ -1229,14 +1229,24 @@ class _Skip(Exception):
 
 #: scale the state coordinates before the structured solve
 SCALE_STATES = True
-#: smallest state scale (relative to the largest)
-SCALE_CLIP = 1e-7
+#: smallest state scale (relative to the largest) as a multiple of the
+#: rounding floor ``sqrt(n eps)`` of the Gramian (see ``_obs_scaling``)
+SCALE_CLIP_ULPS = 1.0
 
 
 def _obs_scaling(drifts: np.ndarray, C: np.ndarray) -> np.ndarray:
     """(n,) diagonal scaling ``s_i = sqrt(W_ii)`` of the observability
-    Gramian ``D' W + W D = -C'C`` of the mean drift (clipped to
-    ``[1e-4, 1] max``); ones if the mean drift is not Hurwitz."""
+    Gramian ``D' W + W D = -C'C`` of the mean drift, relative to the
+    largest and clipped below at ``sqrt(n eps)`` (times
+    ``SCALE_CLIP_ULPS``); ones if the mean drift is not Hurwitz.
+
+    The clip is the rounding floor of the Gramian itself: a backward-stable
+    Lyapunov solve has an error of about ``n eps |W|`` in every entry, so a
+    diagonal entry below that is noise and its square root says nothing
+    about the state's observability (n = 40: 9.4e-8; the tuned constant it
+    replaces was 1e-7 on one chain; measured on rc chains n = 40 / M = 8,
+    seed 0, raw minimum 5.8e-8: no clip and 1e-8 fail, 1e-7 and 1e-6
+    verify; seeds 1-3 have raw minima 2.3e-7 to 9.2e-7, above the floor)."""
     n = drifts.shape[1]
     D = drifts.mean(axis=0)
     if np.max(np.linalg.eigvals(D).real) >= 0:
@@ -1248,7 +1258,8 @@ def _obs_scaling(drifts: np.ndarray, C: np.ndarray) -> np.ndarray:
     d = np.sqrt(np.clip(np.diag(W), 0.0, None))
     if not np.all(np.isfinite(d)) or d.max() <= 0:
         return np.ones(n)
-    return np.clip(d / d.max(), SCALE_CLIP, 1.0)
+    floor = SCALE_CLIP_ULPS * float(np.sqrt(n * np.finfo(float).eps))
+    return np.clip(d / d.max(), floor, 1.0)
 
 
 #: from this many states on, feasibility / min_gain use the structured solver

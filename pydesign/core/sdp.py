@@ -393,7 +393,7 @@ class Problem:
                 dZ.append(smu * T - Z[j] - 0.5 * (Y + Y.T))
             return dx, dS, dZ
 
-        it = resets = 0
+        it = 0
         while it < max_iter:
             g1, H = self._hessian([T for _, _, T in fac], Z)
             H = 0.5 * (H + H.T)
@@ -412,18 +412,8 @@ class Problem:
             it += 1
             reg = 1e-13 * max(1.0, float(np.max(np.abs(np.diag(H)))))
             try:
-                LZ = [np.linalg.cholesky(Zj) for Zj in Z]
-            except np.linalg.LinAlgError:
-                # rounding cost the dual its definiteness: restart it from the
-                # central-path guess at the current mu (the primal is kept)
-                resets += 1
-                if resets > 5:
-                    status = "numerical breakdown"
-                    break
-                Z = [max(mu, 1e-300) * T for _, _, T in fac]
-                continue
-            try:
                 cf = sla.cho_factor(H + reg * np.eye(self.nx), lower=True, check_finite=False)
+                LZ = [np.linalg.cholesky(Zj) for Zj in Z]
             except (np.linalg.LinAlgError, ValueError):
                 status = "numerical breakdown"
                 break
