@@ -1230,8 +1230,10 @@ class _Skip(Exception):
 #: scale the state coordinates before the structured solve
 SCALE_STATES = True
 #: smallest state scale (relative to the largest) as a multiple of the
-#: rounding floor ``sqrt(n eps)`` of the Gramian (see ``_obs_scaling``)
-SCALE_CLIP_ULPS = 1.0
+#: rounding floor ``sqrt(n eps)`` of the Gramian (see ``_obs_scaling``):
+#: 10, i.e. Gramian diagonals below 100 n eps max(W) (two digits above the
+#: solver's error) are not trusted
+SCALE_CLIP_ULPS = 10.0
 
 
 def _obs_scaling(drifts: np.ndarray, C: np.ndarray) -> np.ndarray:
@@ -1240,13 +1242,17 @@ def _obs_scaling(drifts: np.ndarray, C: np.ndarray) -> np.ndarray:
     largest and clipped below at ``sqrt(n eps)`` (times
     ``SCALE_CLIP_ULPS``); ones if the mean drift is not Hurwitz.
 
-    The clip is the rounding floor of the Gramian itself: a backward-stable
-    Lyapunov solve has an error of about ``n eps |W|`` in every entry, so a
-    diagonal entry below that is noise and its square root says nothing
-    about the state's observability (n = 40: 9.4e-8; the tuned constant it
-    replaces was 1e-7 on one chain; measured on rc chains n = 40 / M = 8,
-    seed 0, raw minimum 5.8e-8: no clip and 1e-8 fail, 1e-7 and 1e-6
-    verify; seeds 1-3 have raw minima 2.3e-7 to 9.2e-7, above the floor)."""
+    The clip comes from the rounding floor of the Gramian itself: a
+    backward-stable Lyapunov solve errs by about ``n eps |W|`` in every
+    entry, so a diagonal entry near that is noise and its square root says
+    nothing about the state's observability; entries below ``100 n eps
+    |W|`` (two digits of safety) are clipped, ``s >= 10 sqrt(n eps)``
+    (n = 40: 9.4e-7; it replaces a constant 1e-7 tuned on one chain).
+    Measured on rc chains n = 40 / M = 8 with the primal-dual phase I: seed 0
+    (raw minimum 5.8e-8) fails with no clip, 1e-8 and ``sqrt(n eps)`` =
+    9.4e-8, verifies at 1e-7 (83 steps), 9.4e-7 (53 steps) and 1e-6; seeds
+    1-3 (raw minima 2.3e-7 to 9.2e-7) verify with the clip; chains of up to
+    30 states have raw minima >= 6e-6 (clip inactive)."""
     n = drifts.shape[1]
     D = drifts.mean(axis=0)
     if np.max(np.linalg.eigvals(D).real) >= 0:
