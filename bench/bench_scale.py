@@ -11,8 +11,9 @@ path: structured barrier solver from 9 states, cvxpy + CLARABEL below --
 and its independent verification (the design raises unless every check
 passes). ``--generate`` adds the whole ``pydesign generate`` (design,
 quantize, certify, emit) of thermal design files written here: a chain of
-39 nodes + sensor heated and sensed at one end (8 modes) and a 16-mode
-network. Figures depend on the machine load: the script prints ``uptime``.
+39 nodes + sensor heated and sensed at one end (8 modes; the region's slow
+end at 1.3x and at 0.9x the slowest plant pole) and a 16-mode network.
+Figures depend on the machine load: the script prints ``uptime``.
 """
 from __future__ import annotations
 
@@ -74,11 +75,12 @@ def run_case(n, M, obj, timeout):
                 rss_gb=float("nan"))
 
 
-def chain_toml(nodes: int, modes: int, seed: int = 0) -> str:
+def chain_toml(nodes: int, modes: int, seed: int = 0, slow: float = 1.3) -> str:
     """A thermal chain of ``nodes`` nodes (+ the sensor), heated and sensed
     at node 0, ``modes`` modes with +-20 % losses/couplings; the region is
-    scaled to the plant (every pole that the sensor can hardly move is
-    inside it)."""
+    scaled to the plant: from ``slow`` x the slowest plant decay rate
+    (1.3: the slowest pole must be moved; 0.9: every open-loop pole is
+    inside) to 1.2 x the fastest."""
     import numpy as np
 
     rng = np.random.default_rng(seed)
@@ -105,17 +107,17 @@ def chain_toml(nodes: int, modes: int, seed: int = 0) -> str:
     sp = _spec.parse(text + '[region]\ntype = "ellipse"\nc = 1.0\nra = 0.5\nrb = 0.5\n')
     A = _model.build(sp).A
     ev = np.concatenate([np.linalg.eigvals(a) for a in A])
-    lo, hi = 1.2 * float(np.max(-ev.real)), 1.3 * float(np.min(-ev.real))
+    lo, hi = 1.2 * float(np.max(-ev.real)), slow * float(np.min(-ev.real))
     c, ra = 0.5 * (lo + hi), 0.5 * (lo - hi)
     return (text + f'[region]\ntype = "ellipse"\nc = {c:.6g}\nra = {ra:.6g}\nrb = {ra:.6g}\n'
             '[design]\nobjective = "feasibility"\n[c]\nprefix = "chain_obs"\n')
 
 
-def run_generate(nodes, modes, timeout):
+def run_generate(nodes, modes, timeout, slow=1.3):
     with tempfile.TemporaryDirectory() as td:
         path = os.path.join(td, f"chain{nodes}x{modes}.toml")
         with open(path, "w") as f:
-            f.write(chain_toml(nodes, modes))
+            f.write(chain_toml(nodes, modes, slow=slow))
         code = ("import resource, sys, time; sys.argv = ['pydesign', 'generate', %r, '--out', %r]\n"
                 "from pydesign.cli import main\nt0 = time.perf_counter()\nrc = 0\n"
                 "try:\n    main()\nexcept SystemExit as e:\n    rc = e.code or 0\n"
@@ -163,9 +165,10 @@ def main(argv=None):
                   f"{r['status']}", flush=True)
     if a.generate:
         print("\npydesign generate (thermal chain heated and sensed at node 0):")
-        for nodes, modes in ((39, 8), (9, 16)):
-            r = run_generate(nodes, modes, a.timeout)
-            print(f"  {nodes + 1} states, {modes} modes: {r}", flush=True)
+        for nodes, modes, slow in ((39, 8, 1.3), (39, 8, 0.9), (9, 16, 1.3)):
+            r = run_generate(nodes, modes, a.timeout, slow)
+            print(f"  {nodes + 1} states, {modes} modes, region from {slow} x slowest: {r}",
+                  flush=True)
 
 
 if __name__ == "__main__":

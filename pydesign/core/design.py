@@ -1290,7 +1290,7 @@ DEEP_REL = 1e-8
 #: smallest) gain; the status names the gap bound reached
 MAX_NEWTON_II = 300
 #: iteration cap of the primal-dual phase I (n = 20: 16 iterations, n = 40:
-#: ~85; the barrier path needed 49 / 159 Newton steps)
+#: 53; the barrier path needed 49 / 159 Newton steps)
 MAX_NEWTON_I = 300
 
 
