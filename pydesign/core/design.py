@@ -1229,14 +1229,30 @@ class _Skip(Exception):
 
 #: scale the state coordinates before the structured solve
 SCALE_STATES = True
-#: smallest state scale (relative to the largest)
-SCALE_CLIP = 1e-7
+#: smallest state scale (relative to the largest) as a multiple of the
+#: rounding floor ``sqrt(n eps)`` of the Gramian (see ``_obs_scaling``):
+#: 10, i.e. Gramian diagonals below 100 n eps max(W) (two digits above the
+#: solver's error) are not trusted
+SCALE_CLIP_ULPS = 10.0
 
 
 def _obs_scaling(drifts: np.ndarray, C: np.ndarray) -> np.ndarray:
     """(n,) diagonal scaling ``s_i = sqrt(W_ii)`` of the observability
-    Gramian ``D' W + W D = -C'C`` of the mean drift (clipped to
-    ``[1e-4, 1] max``); ones if the mean drift is not Hurwitz."""
+    Gramian ``D' W + W D = -C'C`` of the mean drift, relative to the
+    largest and clipped below at ``sqrt(n eps)`` (times
+    ``SCALE_CLIP_ULPS``); ones if the mean drift is not Hurwitz.
+
+    The clip comes from the rounding floor of the Gramian itself: a
+    backward-stable Lyapunov solve errs by about ``n eps |W|`` in every
+    entry, so a diagonal entry near that is noise and its square root says
+    nothing about the state's observability; entries below ``100 n eps
+    |W|`` (two digits of safety) are clipped, ``s >= 10 sqrt(n eps)``
+    (n = 40: 9.4e-7; it replaces a constant 1e-7 tuned on one chain).
+    Measured on rc chains n = 40 / M = 8 with the primal-dual phase I: seed 0
+    (raw minimum 5.8e-8) fails with no clip, 1e-8 and ``sqrt(n eps)`` =
+    9.4e-8, verifies at 1e-7 (83 steps), 9.4e-7 (53 steps) and 1e-6; seeds
+    1-3 (raw minima 2.3e-7 to 9.2e-7) verify with the clip; chains of up to
+    30 states have raw minima >= 6e-6 (clip inactive)."""
     n = drifts.shape[1]
     D = drifts.mean(axis=0)
     if np.max(np.linalg.eigvals(D).real) >= 0:
@@ -1248,7 +1264,8 @@ def _obs_scaling(drifts: np.ndarray, C: np.ndarray) -> np.ndarray:
     d = np.sqrt(np.clip(np.diag(W), 0.0, None))
     if not np.all(np.isfinite(d)) or d.max() <= 0:
         return np.ones(n)
-    return np.clip(d / d.max(), SCALE_CLIP, 1.0)
+    floor = SCALE_CLIP_ULPS * float(np.sqrt(n * np.finfo(float).eps))
+    return np.clip(d / d.max(), floor, 1.0)
 
 
 #: from this many states on, feasibility / min_gain use the structured solver
@@ -1272,6 +1289,9 @@ DEEP_REL = 1e-8
 #: strictly feasible, so a capped run still gives a verified (if not the
 #: smallest) gain; the status names the gap bound reached
 MAX_NEWTON_II = 300
+#: iteration cap of the primal-dual phase I (n = 20: 16 iterations, n = 40:
+#: 53; the barrier path needed 49 / 159 Newton steps)
+MAX_NEWTON_I = 300
 
 
 def _region_terms(Lr: np.ndarray, Mr: np.ndarray, D: np.ndarray, C: np.ndarray, sign: float):
@@ -1384,9 +1404,20 @@ def solve_region_structured(drifts: np.ndarray, C: np.ndarray, region: Region,
     def deep(x):
         return x[it_] < -(margin + DEEP_REL * np.linalg.norm(pr.smat("P", x), 2))
 
-    r1 = pr.solve(c, x0, tau0=TAU0_I / max(1e-12, abs(x0[it_])), stop=deep,
-                  gap_tol=lambda v: 0.5 * abs(v) + 1e-12, time_limit=time_limit)
-    status = f"phase I {r1.status} after {r1.iters} Newton steps"
+    if objective == "feasibility":
+        # primal-dual phase I (it stops on the primal slack alone)
+        r1 = pr.solve_pd(c, x0, tau0=TAU0_I / max(1e-12, abs(x0[it_])), stop=deep,
+                         max_iter=MAX_NEWTON_I, time_limit=time_limit)
+        how = "primal-dual"
+    else:
+        # min_gain starts from phase I's end point: the barrier path ends
+        # near its central path, the primal-dual one does not (measured at
+        # n = 10: the min_gain barrier then ended at a gap bound of 190 %
+        # of mu instead of 12 % within its step cap)
+        r1 = pr.solve(c, x0, tau0=TAU0_I / max(1e-12, abs(x0[it_])), stop=deep,
+                      gap_tol=lambda v: 0.5 * abs(v) + 1e-12, time_limit=time_limit)
+        how = "barrier"
+    status = f"phase I ({how}) {r1.status} after {r1.iters} steps"
     x = r1.x
     if x is None or not x[it_] < -margin:
         tval = float("nan") if x is None else float(x[it_])
