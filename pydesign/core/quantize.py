@@ -457,17 +457,38 @@ def _frac_bits_for(bound: float, width: int, guard_bits: int) -> int:
 def _row(Mrow: np.ndarray, fxi: int, fv: np.ndarray, vmax: list[int], wc: int,
          s_max: int = 62) -> tuple[list[int], int, int]:
     """Integer row and shift: the largest shift ``s`` whose coefficients
-    fit ``wc`` bits and whose worst-case accumulator fits int64."""
+    fit ``wc`` bits and whose worst-case accumulator fits int64. The
+    roundings of all candidate shifts are done at once (:func:`_round_rows`,
+    the same values as :func:`_round_half_up` entry by entry)."""
     cmax = (1 << (wc - 1)) - 1
-    for s in range(min(s_max, _row_start(Mrow, fxi, fv, wc)), 0, -1):
-        c = [_round_half_up(float(m), fxi + s - int(f)) for m, f in zip(Mrow, fv)]
-        if max(abs(x) for x in c) > cmax:
-            continue
-        acc = sum(abs(x) * v for x, v in zip(c, vmax)) + (1 << (s - 1))
-        if acc <= INT64_MAX:
-            return c, s, acc
+    s0 = min(s_max, _row_start(Mrow, fxi, fv, wc))
+    if s0 >= 1:
+        shifts = np.arange(s0, 0, -1)
+        C = _round_rows(np.asarray(Mrow, dtype=np.float64),
+                        fxi + shifts[:, None] - np.asarray(fv, dtype=np.int64)[None, :])
+        fits = np.flatnonzero(np.abs(C).max(axis=1) <= cmax) if C.shape[1] else np.arange(len(shifts))
+        for t in fits:
+            s = int(shifts[t])
+            c = [int(x) for x in C[t]]
+            acc = sum(abs(x) * v for x, v in zip(c, vmax)) + (1 << (s - 1))     # exact (Python ints)
+            if acc <= INT64_MAX:
+                return c, s, acc
     raise DesignError("a coefficient is too large for the coefficient word length even with shift 1; "
                       "raise fixed_point.coef_bits or lower fixed_point.state_bits")
+
+
+def _round_rows(x: np.ndarray, E: np.ndarray) -> np.ndarray:
+    """``floor(x_j * 2**E[s, j] + 1/2)`` (S, nv) as an object array of
+    Python ints: the float fast path of :func:`_round_half_up` vectorised
+    (same IEEE operations, so the same values), the exact Fraction path
+    for the entries outside it."""
+    with np.errstate(over="ignore", under="ignore", invalid="ignore"):
+        V = np.ldexp(np.broadcast_to(x, E.shape), E)
+        fast = np.isfinite(V) & (np.abs(V) < 2.0 ** 51) & ((V == 0) | (np.abs(V) > 2.0 ** -900))
+        out = np.floor(np.where(fast, V, 0.0) + 0.5).astype(np.int64).astype(object)
+    for s, j in zip(*np.nonzero(~fast)):
+        out[s, j] = _round_half_up(float(x[j]), int(E[s, j]))
+    return out
 
 
 def _row_start(Mrow, fxi: int, fv, wc: int) -> int:
@@ -582,6 +603,31 @@ def _error_proxy(F_hat, G_hat, F, G, X, f_x, fT, ws, P, lo, hi, est) -> float:
     return float(err[est])
 
 
+class _Axis0Convolver:
+    """Full linear convolution along axis 0 of a fixed ``a`` (N, ...) with
+    arrays ``b`` (N, ...) broadcasting against it: the same operations as
+    ``scipy.signal.fftconvolve(a, b, axes=0)`` (real FFTs of length
+    ``next_fast_len(2N - 1)``, so the same values), with ``a``'s spectrum
+    computed once and without importing ``scipy.signal`` (~0.5 s)."""
+
+    def __init__(self, a: np.ndarray):
+        from scipy import fft as sp_fft
+
+        self.fft, self.N = sp_fft, a.shape[0]
+        self.L = 2 * self.N - 1
+        self.shape = [sp_fft.next_fast_len(self.L, True)]
+        self.a = a
+        self.sa = sp_fft.rfftn(a, self.shape, axes=[0]) if self.N > 1 else None
+
+    def __call__(self, b: np.ndarray) -> np.ndarray:
+        if b.shape[0] != self.N:
+            raise ValueError("both operands need the same length along axis 0")
+        if self.N == 1:                     # fftconvolve drops length-1 axes: a plain product
+            return self.a * b
+        sb = self.fft.rfftn(b, self.shape, axes=[0])
+        return self.fft.irfftn(self.sa * sb, self.shape, axes=[0])[:self.L].copy()
+
+
 def sensitivity(F: np.ndarray, G: np.ndarray, lo, hi, y_lo: float, y_hi: float, est: int,
                 tol: float = 1e-6, cap: int = 40000) -> tuple[np.ndarray, np.ndarray]:
     """First-order worst-case effect [degC] of coefficient and rounding
@@ -598,8 +644,6 @@ def sensitivity(F: np.ndarray, G: np.ndarray, lo, hi, y_lo: float, y_hi: float, 
     error to first order (ignoring the error's effect on the dynamics).
 
     Returns ``S`` (M, n, nv) and ``R`` (M, n) = ``sum_t |g_i(t)|``."""
-    from scipy.signal import fftconvolve
-
     M, n, _ = F.shape
     d = G.shape[2]
     wc, half = (lo + hi) / 2, (hi - lo) / 2
@@ -628,9 +672,10 @@ def sensitivity(F: np.ndarray, G: np.ndarray, lo, hi, y_lo: float, y_hi: float, 
         A1, A0 = np.abs(g).sum(axis=0), g.sum(axis=0)
         R[k] = A1
         S[k, :, n:] = A1[:, None] * half[None, :] + np.abs(A0)[:, None] * np.abs(wc)[None, :]
+        conv = _Axis0Convolver(g[:, :, None])
         for j in range(n):
             # (2N-1, n, d): from the inputs through x_j and an injection into row i to the estimate
-            h = fftconvolve(g[:, :, None], P[:, j, None, :], axes=0)
+            h = conv(P[:, j, None, :])
             S[k, :, j] = (np.abs(h) @ half).sum(axis=0) + np.abs(h.sum(axis=0) @ wc) + \
                 A1 * np.abs(s1[:, j]).max() * ymax
     return S, R
@@ -738,8 +783,18 @@ def _search_formats(W, F, G, X, f_max, f_u0, free_u, fT, ws, wc, scaling, delta,
     top = [k for k in dict.fromkeys([k for _, k in ranked[:4]] + [(tuple(a), tuple(b)) for a, b in ends])
            if cache[k][1] is not None and np.isfinite(cache[k][0])]
     if top:
-        exact = {k: _exact_error(cache[k][1], k[0], F, G, lo, hi, fT, est) for k in top}
-        k = min(top, key=lambda t: (exact[t], cache[t][0]))
+        # min over top of (exact, proxy, position in top), by branch and
+        # bound: a candidate is dropped as soon as one held mode exceeds the
+        # best exact error so far (the same pick as evaluating them all).
+        best_key, order = None, list(range(len(top)))
+        order.sort(key=lambda t: cache[top[t]][0])
+        for t in order:
+            k = top[t]
+            ex = _exact_error(cache[k][1], k[0], F, G, lo, hi, fT, est,
+                              stop_above=None if best_key is None else best_key[0])
+            if ex is not None and (best_key is None or (ex, cache[k][0], t) < best_key):
+                best_key = (ex, cache[k][0], t)
+        k = top[best_key[2]]
         fx, fu = list(k[0]), list(k[1])
     else:
         fx, fu = min(ends, key=lambda e: score(*e)[0])
@@ -750,10 +805,11 @@ def _search_formats(W, F, G, X, f_max, f_u0, free_u, fT, ws, wc, scaling, delta,
     return np.array(fx, dtype=np.int64), np.array(fu, dtype=np.int64), tabs, S
 
 
-def _exact_error(tabs, f_x, F, G, lo, hi, fT: int, est: int) -> float:
+def _exact_error(tabs, f_x, F, G, lo, hi, fT: int, est: int, stop_above: float | None = None) -> float | None:
     """Largest over the modes of the exact worst-case estimate error with
     that mode held (``errbound.mode_l1``) for candidate tables; inf if
-    it cannot be computed."""
+    it cannot be computed. With ``stop_above``: None as soon as one mode
+    exceeds it (the candidate cannot be the smallest)."""
     from types import SimpleNamespace
 
     from . import errbound
@@ -768,9 +824,11 @@ def _exact_error(tabs, f_x, F, G, lo, hi, fT: int, est: int) -> float:
     worst = 0.0
     for k in range(M):
         b = errbound.mode_l1(es, k, row, rel_tol=1e-3)
+        worst = float("inf") if b is None else max(worst, float(b[0]))
+        if stop_above is not None and worst > stop_above:
+            return None
         if b is None:
-            return float("inf")
-        worst = max(worst, float(b[0]))
+            return worst
     return worst
 
 
