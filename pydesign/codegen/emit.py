@@ -30,7 +30,8 @@ import numpy as np
 from .. import __version__
 from ..atomic import atomic_dir
 from ..errors import DesignError
-from ..core.fixedpoint import INT32_MAX, INT32_MIN, INT64_MAX, int_range, to_fixed
+from ..core.fixedpoint import (INT32_MAX, INT32_MIN, INT64_MAX, acc_bound, form_a_bound, int_range,
+                                operand_max, row_init_a, row_init_b, to_fixed)
 from ..core.reference import run_fixed
 from ..resources import runtime_dir, templates_dir
 
@@ -132,12 +133,10 @@ def _validate(result) -> None:
     if not 0 <= q.estimate_index < n:
         raise DesignError("estimate index out of range")
     # no-overflow proof of the int64 accumulator, recomputed from the tables
-    vmax = [1 << (q.state_width - 1)] * n + [1 << 31] * (m + 1)
-    vmax.append(abs(int(q.ambient_const)) if not q.ambient_runtime else 1 << 31)
+    vmax = operand_max(n, m + 2, q.state_width, None if q.ambient_runtime else q.ambient_const)
     for k in range(M):
         for i in range(n):
-            s = int(q.shift[k, i])
-            b = sum(abs(int(c)) * v for c, v in zip(q.coef[k, i], vmax)) + (1 << (s - 1))
+            b = acc_bound(q.coef[k, i], vmax, int(q.shift[k, i]))
             if b > INT64_MAX:
                 raise DesignError(f"mode {k} row {i}: the int64 accumulator could overflow "
                                   f"(bound {b} > 2^63 - 1); reduce coef_width or the shift")
@@ -352,9 +351,7 @@ def step_plan(q) -> dict:
     M, n, nv = q.coef.shape
     w = int(q.state_width)
     delta = q.realization == "delta"
-    vmax = [1 << (w - 1)] * n + [1 << 31] * (nv - n)
-    if not q.ambient_runtime:
-        vmax[nv - 1] = abs(int(q.ambient_const))
+    vmax = operand_max(n, nv - n, w, None if q.ambient_runtime else q.ambient_const)
     used = (np.asarray(q.coef) != 0).any(axis=0)          # (n, nv)
     rows, k = [], 0
     for i in range(n):
@@ -364,14 +361,10 @@ def step_plan(q) -> dict:
         shifts = {int(q.shift[md, i]) for md in range(M)}
         s = min(shifts)
         form = "B" if len(shifts) == 1 else "generic"
-        if form == "B" and w + s <= 62:
-            t0 = (1 << (w - 1 + s)) + (1 << (s - 1))
-            worst = max(sum(abs(int(q.coef[md, i, j])) * vmax[j] for j in js) for md in range(M))
-            worst += t0 + ((1 << (w - 1 + s)) if delta else 0)
-            if worst <= INT64_MAX:
-                form = "A"
+        if form == "B" and w + s <= 62 and form_a_bound(q.coef[:, i], vmax, s, w, delta) <= INT64_MAX:
+            form = "A"
         fast = form != "generic"
-        t0 = ((1 << (w - 1 + s)) if form == "A" else (1 << 63)) + (1 << (s - 1))
+        t0 = row_init_a(s, w) if form == "A" else row_init_b(s)
         split, W, xa32 = False, 0, False
         if fast and q.coef_width > 16 and js:
             # 32-bit coefficients (ARMv6-M split, pd_fixed.h "Split multiplies"):

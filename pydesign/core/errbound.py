@@ -31,7 +31,6 @@ instead:
 """
 from __future__ import annotations
 
-import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -200,18 +199,12 @@ class _AugEllipsoid:
         self.prob = cp.Problem(cp.Minimize(cp.sum(t)), cons)
 
     def solve(self, lam: float) -> np.ndarray | None:
-        import cvxpy as cp
+        """Minimise at ``lam``; the verified bound (:meth:`verify`) or None."""
+        from .quantize import solve_unverified
 
         self.om.value = 1.0 - lam
-        try:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")
-                self.prob.solve(solver=self.solver, **({"max_iter": 200} if self.solver == "CLARABEL" else {}))
-        except (cp.error.SolverError, ValueError, ArithmeticError):
-            return None
-        if self.Q.value is None or self.mu.value is None:
-            return None
-        return self.verify(lam, self.Q.value, self.mu.value)
+        got = solve_unverified(self.prob, self.solver, 200, self.Q, self.mu)
+        return None if got is None else self.verify(lam, *got)
 
     def verify(self, lam: float, Q: np.ndarray, mu: np.ndarray) -> np.ndarray | None:
         """Independent ``eigvalsh`` check (the A'QA form); the bound on
@@ -268,6 +261,28 @@ def _costates(AT, sig, c_end):
     return C
 
 
+def _greedy_sweep(A, B, BT, C, z, wc, half) -> np.ndarray:
+    """One Hamiltonian sweep of :func:`worst_sequence`: at each step the mode
+    maximising ``(A_k z)' c + max_w (B_k' c)' w`` for the costate
+    ``c = C[t + 1]``, then ``z <- A_k z + B_k w``. Everything that does not
+    depend on ``z`` (``B_k' c``, its support over the box, the bang-bang
+    input's ``B_k w``) is evaluated for all steps at once with the same
+    per-step products (same values); only ``A z`` stays sequential."""
+    N = len(C) - 1
+    GC = BT[None] @ C[1:, None, :, None]                      # (N, M, d, 1): B_k' c_t
+    GC = GC[..., 0]
+    gw, ga = GC @ wc, np.abs(GC) @ half                          # (N, M) each, added in the same order
+    Bw = (B[None] @ (wc + np.where(GC > 0, half, -half))[..., None])[..., 0]   # (N, M, 2n)
+    new = np.empty(N, dtype=np.int64)
+    Cn = C[1:]
+    for t in range(N):
+        Az = A @ z
+        k = int((Az @ Cn[t] + gw[t] + ga[t]).argmax())
+        new[t] = k
+        z = Az[k] + Bw[t, k]
+    return new
+
+
 def worst_sequence(es: ErrorSystem, c_end: np.ndarray, N: int, iters: int = 8):
     """Mode sequence, start and inputs (w only; rounding at 0) maximising
     ``c_end' z[N]`` by the maximum principle (every constant mode, then
@@ -296,16 +311,7 @@ def worst_sequence(es: ErrorSystem, c_end: np.ndarray, N: int, iters: int = 8):
         if v <= cur + 1e-12 * abs(cur):
             break
         cur = v
-        z = y0 * es.s0
-        new = np.empty_like(sig)
-        for t in range(N):
-            c = C[t + 1]
-            Az = es.A @ z
-            gc = BT @ c
-            k = int(np.argmax(Az @ c + gc @ wc + np.abs(gc) @ half))
-            new[t] = k
-            z = Az[k] + B[k] @ (wc + np.where(gc[k] > 0, half, -half))
-        sig = new
+        sig = _greedy_sweep(es.A, B, BT, C, y0 * es.s0, wc, half)
     v, sig = best
     _, C, y0 = value(sig)
     V = np.einsum("tnd,tn->td", B[sig], C[1:])

@@ -8,10 +8,11 @@ oracle.
 An integer ``q`` in format Q(f) stands for ``q * 2**-f``.
 
 * product: ``c * x`` exact (C: int32 x int32 -> int64, ``pd_mul``).
-* accumulate: exact sum in int64. The quantizer proves per row that
-  ``sum |c_j| * max|x_j| + 2**(s-1) <= INT64_MAX`` (``quantize.py``), so the
-  int64 accumulator of the C code never overflows and Python ints (or
-  numpy int64) give the same value.
+* accumulate: exact sum in int64. Every row satisfies
+  ``acc_bound = sum |c_j| * max|x_j| + 2**(s-1) <= INT64_MAX``
+  (:func:`acc_bound` over :func:`operand_max`; the quantizer chooses the
+  tables so, ``emit`` re-proves it), so the int64 accumulator of the C code
+  never overflows and Python ints (or numpy int64) give the same value.
 * rounding: ``round_shift(acc, s) = floor((acc + 2**(s-1)) / 2**s)``,
   ``1 <= s <= 62``: round to nearest, ties toward +inf (apytypes ``RND``).
 * saturation: ``saturate(v, w)`` clamps to ``[-2**(w-1), 2**(w-1) - 1]``
@@ -28,7 +29,8 @@ wrapping uint64 accumulator and offsets (:func:`row_sat_a`,
 products (:func:`hi16`, :func:`lo16`, :func:`mul16`). The products stay
 exact, so :func:`reference.run_fixed` is the model of every variant; the
 mirrors below exist for the tests that check the equivalence
-(``tests/test_target.py``) and for ``emit.step_plan``'s proofs.
+(``tests/test_target.py``) and for ``emit.step_plan``'s proofs
+(:func:`form_a_bound`, :func:`row_init_a`, :func:`row_init_b`).
 """
 from __future__ import annotations
 
@@ -80,6 +82,34 @@ def requantize(v: int, f_from: int, f_to: int, width: int) -> tuple[int, bool]:
     if f_from > f_to:
         return saturate(round_shift(int(v), f_from - f_to), width)
     return saturate(int(v) * (1 << (f_to - f_from)), width)
+
+
+def operand_max(n_states: int, n_other: int, state_width: int, ambient_const: int | None = None) -> list[int]:
+    """Largest ``|v_j|`` of the operand vector ``v = [xa (n_states), u, y,
+    a]`` (``n_other`` = m + 2 entries after the states): ``2**(w-1)`` for a
+    state, ``2**31`` for an int32 input; a constant ambient
+    (``ambient_const``, not None) is its own magnitude."""
+    vmax = [1 << (state_width - 1)] * n_states + [1 << 31] * n_other
+    if ambient_const is not None:
+        vmax[-1] = abs(int(ambient_const))
+    return vmax
+
+
+def acc_bound(coefs, vmax, s: int) -> int:
+    """Worst-case ``|acc|`` plus the rounding bias of one row:
+    ``sum_j |c_j| vmax_j + 2**(s-1)`` (exact Python int); the contract needs
+    it ``<= INT64_MAX`` (pd_fixed.h "accumulate")."""
+    return sum(abs(int(c)) * v for c, v in zip(coefs, vmax)) + (1 << (s - 1))
+
+
+def form_a_bound(rows, vmax, s: int, w: int, delta: bool) -> int:
+    """Largest true value of a form-A accumulator (pd_fixed.h "Fast row
+    form") over the modes' rows ``rows`` [mode][j]: :func:`row_init_a`
+    plus the largest ``sum_j |c_j| vmax_j``, plus ``2**(w-1+s)`` for the
+    delta realization's state term. Form A is valid when ``w + s <= 62`` and
+    this is ``<= INT64_MAX``."""
+    worst = max(sum(abs(int(c)) * v for c, v in zip(r, vmax)) for r in rows)
+    return worst + row_init_a(s, w) + ((1 << (w - 1 + s)) if delta else 0)
 
 
 def to_fixed(x: float, frac_bits: int, width: int = 32) -> int:

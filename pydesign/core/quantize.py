@@ -32,7 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import DesignError
-from .fixedpoint import INT64_MAX, to_fixed
+from .fixedpoint import INT64_MAX, acc_bound, form_a_bound, operand_max, to_fixed
 
 
 @dataclass(frozen=True)
@@ -227,6 +227,25 @@ def checked_invariant_ellipsoid(A: np.ndarray, H: np.ndarray, z0, lam: float, Q:
     return Qv
 
 
+def solve_unverified(prob, solver: str, max_iter: int, *variables) -> tuple | None:
+    """Solve the compiled cvxpy problem ``prob`` with ``solver`` (CLARABEL:
+    at most ``max_iter`` iterations) and return the values of
+    ``variables``, or None when the solver fails or leaves one unset. The
+    status is ignored ("inaccurate" is fine): the caller verifies the values
+    independently. One owner for the invariant-ellipsoid SDPs here and in
+    ``errbound``."""
+    import cvxpy as cp
+
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            prob.solve(solver=solver, **({"max_iter": max_iter} if solver == "CLARABEL" else {}))
+    except (cp.error.SolverError, ValueError, ArithmeticError):
+        return None
+    vals = tuple(v.value for v in variables)
+    return None if any(x is None for x in vals) else vals
+
+
 class _EllipsoidSDP:
     """Invariant-ellipsoid SDP for one centre ``xc``, compiled once (cvxpy
     parameters ``1 - lam`` and the objective weights); every solution is
@@ -282,19 +301,10 @@ class _EllipsoidSDP:
     def solve(self, lam: float, weights: np.ndarray) -> np.ndarray | None:
         """Minimise ``weights . diag(Q^-1)`` at ``lam``; the verified bound
         on ``|xa_i|`` (n,), or None if the solution does not verify."""
-        import cvxpy as cp
-
         self.om.value, self.wts.value = 1.0 - lam, np.asarray(weights, float)
-        try:
-            with warnings.catch_warnings():  # "inaccurate" is fine: verified below
-                warnings.simplefilter("ignore")
-                # a capped iteration count: an inaccurate answer is fine (verified)
-                self.prob.solve(solver=self.solver, **({"max_iter": 100} if self.solver == "CLARABEL" else {}))
-        except (cp.error.SolverError, ValueError, ArithmeticError):
-            return None
-        if self.Q.value is None or self.mu.value is None:
-            return None
-        return self.verify(lam, self.Q.value, self.mu.value)
+        # a capped iteration count: an inaccurate answer is fine (verified)
+        got = solve_unverified(self.prob, self.solver, 100, self.Q, self.mu)
+        return None if got is None else self.verify(lam, *got)
 
     def verify(self, lam: float, Q: np.ndarray, mu: np.ndarray) -> np.ndarray | None:
         """Independent check of ``(lam, Q, mu)`` with ``eigvalsh`` (the F'QF
@@ -470,7 +480,7 @@ def _row(Mrow: np.ndarray, fxi: int, fv: np.ndarray, vmax: list[int], wc: int,
         for t in fits:
             s = int(shifts[t])
             c = [int(x) for x in C[t]]
-            acc = sum(abs(x) * v for x, v in zip(c, vmax)) + (1 << (s - 1))     # exact (Python ints)
+            acc = acc_bound(c, vmax, s)
             if acc <= INT64_MAX:
                 return c, s, acc
     raise DesignError("a coefficient is too large for the coefficient word length even with shift 1; "
@@ -524,7 +534,7 @@ def _tables(W, f_x, f_u, fT, ws, wc, scaling, delta, uniform: bool = False, patt
     M, n, _ = W.shape
     m = len(f_u)
     fv = np.concatenate([f_x, f_u, [fT, fT]]).astype(np.int64)
-    vmax = [1 << (ws - 1)] * n + [1 << 31] * (m + 2)
+    vmax = operand_max(n, m + 2, ws)
     coef = np.zeros(W.shape, dtype=np.int64)
     shift = np.zeros((M, n), dtype=np.int64)
     accb = np.zeros((M, n), dtype=object)
@@ -549,7 +559,7 @@ def _tables(W, f_x, f_u, fT, ws, wc, scaling, delta, uniform: bool = False, patt
         coef = np.where(pattern[None], coef, 0)
         for k in range(M):
             for i in range(n):
-                accb[k, i] = sum(abs(int(x)) * v for x, v in zip(coef[k, i], vmax)) + (1 << (int(shift[k, i]) - 1))
+                accb[k, i] = acc_bound(coef[k, i], vmax, int(shift[k, i]))
     # Exact dyadic values: c * 2**(fv_j - f_x_i - s_i) (exact in float64).
     expo = fv[None, None, :] - f_x[None, :, None] - shift[:, :, None]
     What = np.ldexp(coef.astype(np.float64), expo.astype(np.int64))
@@ -847,14 +857,12 @@ def _split_rows(coef, wc: int, shift=None, ws: int = 32, delta: bool = False) ->
     out = [((a <= 65535) if wc <= 16 else np.ones(len(a), bool)) & (neg + pos <= 65536)]
     if shift is not None:
         M, n, nv = coef.shape
-        vmax = [1 << (ws - 1)] * n + [1 << 31] * (nv - n)
+        vmax = operand_max(n, nv - n, ws)
         fa = np.zeros(n, dtype=bool)
         for i in range(n):
             sh = int(shift[:, i].min())
             if ws + sh <= 62 and (shift[:, i] == sh).all():
-                worst = max(sum(abs(int(x)) * v for x, v in zip(coef[k, i], vmax)) for k in range(M))
-                worst += (1 << (ws - 1 + sh)) + (1 << (sh - 1)) + ((1 << (ws - 1 + sh)) if delta else 0)
-                fa[i] = worst <= INT64_MAX
+                fa[i] = form_a_bound(coef[:, i], vmax, sh, ws, delta) <= INT64_MAX
         out.append(fa)
     return np.array(out)
 
@@ -896,9 +904,27 @@ def state_bounds(sampled, design, method: str = "ellipsoid") -> np.ndarray:
     return _state_bounds(F, G, *input_box(model), model.sensor.lo, model.sensor.hi, design, method)
 
 
+# Bounds already proven in this process, keyed by the exact bytes of every
+# input: the state bounds depend on the design only, so rebuilding the same
+# design at other word lengths (tests, sweeps, the format search) reuses the
+# verified ellipsoids instead of solving their SDPs again.
+_BOUND_MEMO: dict = {}
+_BOUND_MEMO_SIZE = 16
+
+
 def _state_bounds(F, G, lo, hi, y_lo, y_hi, design, method: str = "ellipsoid") -> np.ndarray:
     if method not in ("ellipsoid", "polytope"):
         raise ValueError(f"unknown state bound method {method!r}")
+    key = (method, float(y_lo), float(y_hi), float(design.rho)) + tuple(
+        (a.shape, a.tobytes()) for a in (np.asarray(x, dtype=np.float64) for x in (F, G, lo, hi, design.P)))
+    if key not in _BOUND_MEMO:
+        if len(_BOUND_MEMO) >= _BOUND_MEMO_SIZE:
+            _BOUND_MEMO.pop(next(iter(_BOUND_MEMO)))
+        _BOUND_MEMO[key] = _prove_state_bounds(F, G, lo, hi, y_lo, y_hi, design, method)
+    return _BOUND_MEMO[key].copy()
+
+
+def _prove_state_bounds(F, G, lo, hi, y_lo, y_hi, design, method: str) -> np.ndarray:
     X = state_bound(F, G, design.P, design.rho, lo, hi, y_lo, y_hi)
     Xe = ellipsoid_bound(F, G, lo, hi, y_lo, y_hi, design.rho)
     if Xe is not None:

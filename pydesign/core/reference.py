@@ -2,8 +2,9 @@
 
 * :func:`run_fixed` -- the bit-exact integer model of the generated C
   (arithmetic contract: ``fixedpoint.py`` / ``c_runtime/pd_fixed.h``).
-  numpy int64 is used only because ``quantize.py`` proves that no
-  accumulation can exceed int64 (every int32 operand, every state in range).
+  numpy int64 is used only because no accumulation can exceed int64
+  (``fixedpoint.acc_bound``: every int32 operand, every state in range;
+  chosen so by ``quantize.py``, re-proved by ``emit``).
 * :func:`run_float` -- float64 of the same discrete observer with the
   unquantized matrices, to measure the quantization error.
 * :func:`run_real` -- the bit-exact model of the float32 backend
