@@ -78,12 +78,6 @@ def error_system(q, lo: np.ndarray, hi: np.ndarray, y_lo: float, y_hi: float) ->
     return ErrorSystem(A, B, blo, bhi, float(y_lo), float(y_hi), s0, e0, n)
 
 
-def _h0(es: ErrorSystem, c: np.ndarray) -> np.ndarray:
-    """Support of the start set for costates c (..., 2n)."""
-    s = c @ es.s0
-    return np.maximum(s * es.y_lo, s * es.y_hi) + np.abs(c[..., es.n:]) @ es.e0
-
-
 def _contraction(A: np.ndarray) -> tuple[np.ndarray, float] | None:
     """A verified quadratic contraction ``||A z||_Q <= rho ||z||_Q`` of one
     mode (Q from the discrete Lyapunov equation, rho by ``eigh``)."""
@@ -127,23 +121,29 @@ def mode_l1(es: ErrorSystem, k: int, rows: np.ndarray, rel_tol: float = 1e-6,
     pows, AB = np.array(pows), pows[-1] @ A
     R = np.asarray(rows, float)
     K = len(R)
-    best = {1: np.full(K, -np.inf), -1: np.full(K, -np.inf)}
-    cum = {1: np.zeros(K), -1: np.zeros(K)}
+    best = np.full((2, K), -np.inf)               # [+r, -r]
+    cum = np.zeros((2, K))
+    zero = np.zeros((2, 1, K))
     Ct, steps = R.copy(), 0
     while True:
         blk = np.einsum("in,bnm->bim", Ct, pows)      # (Bk, K, 2n): r' A^(t+b)
         V = blk @ B
-        for sg in (1, -1):
-            h = sg * (V @ wc) + np.abs(V) @ half
-            pre = cum[sg] + np.concatenate([np.zeros((1, K)), np.cumsum(h, axis=0)[:-1]])
-            best[sg] = np.maximum(best[sg], np.max(pre + _h0(es, sg * blk), axis=0))
-            cum[sg] = cum[sg] + h.sum(axis=0)
+        # both signs from one evaluation: negating the costate negates these
+        # products and sums exactly, and |.| does not see the sign
+        Vw, Va = V @ wc, np.abs(V) @ half
+        s0 = blk @ es.s0
+        H = np.stack([Vw + Va, -Vw + Va])              # (2, Bk, K)
+        S = np.stack([s0, -s0])
+        H0 = np.maximum(S * es.y_lo, S * es.y_hi) + np.abs(blk[..., es.n:]) @ es.e0
+        pre = cum[:, None, :] + np.concatenate([zero, np.cumsum(H, axis=1)[:, :-1]], axis=1)
+        best = np.maximum(best, np.max(pre + H0, axis=1))
+        cum = cum + np.stack([H[0].sum(axis=0), H[1].sum(axis=0)])
         Ct = Ct @ AB
         steps += Bk
         if not np.all(np.isfinite(Ct)):
             return None
         tail = np.sqrt(np.einsum("in,nm,im->i", Ct, Qi, Ct)) * tail_gain
-        out = np.maximum(np.maximum(best[1], cum[1] + tail), np.maximum(best[-1], cum[-1] + tail))
+        out = np.maximum(np.maximum(best[0], cum[0] + tail), np.maximum(best[1], cum[1] + tail))
         if np.all(tail <= rel_tol * np.maximum(np.abs(out), 1e-300)) or steps >= max_steps:
             break
     return out * (1 + 1e-6) + 1e-15

@@ -467,38 +467,23 @@ def _frac_bits_for(bound: float, width: int, guard_bits: int) -> int:
 def _row(Mrow: np.ndarray, fxi: int, fv: np.ndarray, vmax: list[int], wc: int,
          s_max: int = 62) -> tuple[list[int], int, int]:
     """Integer row and shift: the largest shift ``s`` whose coefficients
-    fit ``wc`` bits and whose worst-case accumulator fits int64. The
-    roundings of all candidate shifts are done at once (:func:`_round_rows`,
-    the same values as :func:`_round_half_up` entry by entry)."""
+    fit ``wc`` bits and whose worst-case accumulator fits int64."""
     cmax = (1 << (wc - 1)) - 1
-    s0 = min(s_max, _row_start(Mrow, fxi, fv, wc))
-    if s0 >= 1:
-        shifts = np.arange(s0, 0, -1)
-        C = _round_rows(np.asarray(Mrow, dtype=np.float64),
-                        fxi + shifts[:, None] - np.asarray(fv, dtype=np.int64)[None, :])
-        fits = np.flatnonzero(np.abs(C).max(axis=1) <= cmax) if C.shape[1] else np.arange(len(shifts))
-        for t in fits:
-            s = int(shifts[t])
-            c = [int(x) for x in C[t]]
-            acc = acc_bound(c, vmax, s)
-            if acc <= INT64_MAX:
-                return c, s, acc
+    xs = [float(m) for m in Mrow]
+    fs = [int(f) for f in fv]
+    # the entry most likely to overflow first: rejects most shifts with one rounding
+    top = max(range(len(xs)), key=lambda j: abs(xs[j]) * 2.0 ** (fxi - fs[j])) if xs else None
+    for s in range(min(s_max, _row_start(Mrow, fxi, fv, wc)), 0, -1):
+        if top is not None and abs(_round_half_up(xs[top], fxi + s - fs[top])) > cmax:
+            continue
+        c = [_round_half_up(x, fxi + s - f) for x, f in zip(xs, fs)]
+        if max(abs(x) for x in c) > cmax:
+            continue
+        acc = acc_bound(c, vmax, s)
+        if acc <= INT64_MAX:
+            return c, s, acc
     raise DesignError("a coefficient is too large for the coefficient word length even with shift 1; "
                       "raise fixed_point.coef_bits or lower fixed_point.state_bits")
-
-
-def _round_rows(x: np.ndarray, E: np.ndarray) -> np.ndarray:
-    """``floor(x_j * 2**E[s, j] + 1/2)`` (S, nv) as an object array of
-    Python ints: the float fast path of :func:`_round_half_up` vectorised
-    (same IEEE operations, so the same values), the exact Fraction path
-    for the entries outside it."""
-    with np.errstate(over="ignore", under="ignore", invalid="ignore"):
-        V = np.ldexp(np.broadcast_to(x, E.shape), E)
-        fast = np.isfinite(V) & (np.abs(V) < 2.0 ** 51) & ((V == 0) | (np.abs(V) > 2.0 ** -900))
-        out = np.floor(np.where(fast, V, 0.0) + 0.5).astype(np.int64).astype(object)
-    for s, j in zip(*np.nonzero(~fast)):
-        out[s, j] = _round_half_up(float(x[j]), int(E[s, j]))
-    return out
 
 
 def _row_start(Mrow, fxi: int, fv, wc: int) -> int:
