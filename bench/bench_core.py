@@ -3,7 +3,9 @@
 Run:  .venv/bin/python bench/bench_core.py        (about 30 s)
 
 1. design + generate wall time for examples/fuser.toml (spec -> C folder),
-   split by stage;
+   split by stage (quantize into state bounds and format search, certify
+   into bounds and the adversarial search), and a cold ``pydesign
+   generate`` process (wall, CPU, imports);
 2. CLARABEL vs SCS on the same design (time and the verified worst LMI
    margin -- the verifier, not the solver status, decides);
 3. bit-exact trajectory throughput: the generated C (one cffi call per
@@ -22,7 +24,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from pydesign.core import certify, design, discretize, model, pipeline, quantize, reference, regions, spec  # noqa: E402
+from pydesign.core import certify, design, discretize, errbound, memo, model, pipeline, quantize, reference, regions, spec  # noqa: E402
 from pydesign.verify import check
 from pydesign.codegen import emit
 from pydesign.errors import DesignError  # noqa: E402
@@ -34,17 +36,47 @@ def timed(fn, *a, **k):
     return out, time.perf_counter() - t
 
 
+def cold_generate(cfg: Path) -> tuple[float, float, float]:
+    """``python -m pydesign generate`` in a fresh process: (wall, CPU, import
+    wall) [s]; CPU is user + system of the child (less sensitive to the
+    machine's load than wall)."""
+    import resource
+    import subprocess
+
+    with tempfile.TemporaryDirectory() as tmp:
+        r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+        t = time.perf_counter()
+        subprocess.run([sys.executable, "-m", "pydesign", "generate", str(cfg), "--out", str(Path(tmp) / "o")],
+                       check=True, capture_output=True, cwd=ROOT)
+        wall = time.perf_counter() - t
+        r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+        t = time.perf_counter()
+        subprocess.run([sys.executable, "-c", "import pydesign.cli, pydesign.core.pipeline, pydesign.codegen.emit"],
+                       check=True, capture_output=True, cwd=ROOT)
+        imp = time.perf_counter() - t
+    cpu = (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
+    return wall, cpu, imp
+
+
 def main() -> None:
     cfg = ROOT / "examples" / "fuser.toml"
+    wall, cpu, imp = cold_generate(cfg)
     # warm-up: imports and cvxpy's first compile are not what a user repeats
     pipeline.build(cfg)
+    memo.clear()     # bounds and searches are memoised per process (core/memo.py): time fresh ones
     (s, h), t_spec = timed(spec.load, cfg)
     m, t_model = timed(model.build, s)
     sm, t_zoh = timed(discretize.discretize, m)
     reg = regions.region_from_dict(s.region.model_dump())
     d, t_design = timed(design.design, sm, reg)
-    q, t_q = timed(quantize.quantize, sm, d, s.fixed_point)
-    c, t_c = timed(certify.certify, q, d.P, m.mode_names, quantize.input_box(m))
+    X, t_sb = timed(quantize.state_bounds, sm, d)
+    q, t_q = timed(quantize.quantize, sm, d, s.fixed_point, state_bound=X)
+    box = quantize.input_box(m)
+    c, t_c = timed(certify.certify, q, d.P, m.mode_names, box, adversarial=False)
+    lo, hi = box
+    es = errbound.error_system(q, lo, hi, float(lo[q.n_heaters]), float(hi[q.n_heaters]))
+    _, t_adv = timed(errbound.adversarial, q, None, es)
+    c = certify.certify(q, d.P, m.mode_names, box)
     res = pipeline.PipelineResult(h, cfg.name, s.c.prefix, m, sm, d, q, c)
     with tempfile.TemporaryDirectory() as tmp:
         _, t_emit = timed(emit.write, res, Path(tmp) / "out")
@@ -52,10 +84,15 @@ def main() -> None:
         print("## design + generate, examples/fuser.toml (4 states, 5 modes)")
         print("| stage | wall [s] |\n|---|---|")
         for name, t in [("spec", t_spec), ("model", t_model), ("discretize", t_zoh), ("design (LMI, both)", t_design),
-                        ("quantize (bounds SDP)", t_q), ("certify (exact)", t_c), ("emit", t_emit)]:
+                        ("quantize: state bounds (ellipsoid SDPs)", t_sb),
+                        ("quantize: format search (incl. exact per-mode ranking)", t_q),
+                        ("certify: exact check + error bounds (l1, switched ellipsoid SDPs)", t_c),
+                        ("certify: adversarial search", t_adv), ("emit", t_emit)]:
             print(f"| {name} | {t:.3f} |")
-        total = t_spec + t_model + t_zoh + t_design + t_q + t_c + t_emit
-        print(f"| **total design+generate** | **{total:.3f}** |")
+        total = t_spec + t_model + t_zoh + t_design + t_sb + t_q + t_c + t_adv + t_emit
+        print(f"| **total design+generate (in process)** | **{total:.3f}** |")
+        print(f"| `python -m pydesign generate` cold: wall / CPU | {wall:.2f} / {cpu:.2f} |")
+        print(f"| of which imports (wall, separate run) | {imp:.2f} |")
         print(f"| host C build (cffi, gcc) | {t_build:.3f} |\n")
 
         print("## CLARABEL vs SCS, same LMI (fuser)")

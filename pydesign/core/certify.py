@@ -21,6 +21,7 @@ from fractions import Fraction
 
 import numpy as np
 
+from . import memo
 from .quantize import fixed_float_error
 
 
@@ -197,7 +198,9 @@ def certify(q, P: np.ndarray, mode_names, box: tuple[np.ndarray, np.ndarray],
         i = q.estimate_index
         req = 0.5 * 2.0 ** -q.f_T if q.f_x[i] > q.f_T else 0.0      # final requantization
         est_err = float(err[i] + req)
-        mode_err, method, adv = _error_system_bounds(q, box, rho_hat, adversarial)
+        mode_err, method, adv = memo.cached(      # pure (and seconds): memoised per process
+            "error_bounds", memo.key(q, box[0], box[1], rho_hat, adversarial),
+            lambda: _error_system_bounds(q, box, rho_hat, adversarial))
         if len(mode_err) == 1 and np.isfinite(mode_err[0]):
             cand, how = float(mode_err[0]), "l1"
         else:

@@ -32,6 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import DesignError
+from . import memo
 from .fixedpoint import INT64_MAX, acc_bound, form_a_bound, operand_max, to_fixed
 
 
@@ -889,24 +890,13 @@ def state_bounds(sampled, design, method: str = "ellipsoid") -> np.ndarray:
     return _state_bounds(F, G, *input_box(model), model.sensor.lo, model.sensor.hi, design, method)
 
 
-# Bounds already proven in this process, keyed by the exact bytes of every
-# input: the state bounds depend on the design only, so rebuilding the same
-# design at other word lengths (tests, sweeps, the format search) reuses the
-# verified ellipsoids instead of solving their SDPs again.
-_BOUND_MEMO: dict = {}
-_BOUND_MEMO_SIZE = 16
-
-
 def _state_bounds(F, G, lo, hi, y_lo, y_hi, design, method: str = "ellipsoid") -> np.ndarray:
     if method not in ("ellipsoid", "polytope"):
         raise ValueError(f"unknown state bound method {method!r}")
-    key = (method, float(y_lo), float(y_hi), float(design.rho)) + tuple(
-        (a.shape, a.tobytes()) for a in (np.asarray(x, dtype=np.float64) for x in (F, G, lo, hi, design.P)))
-    if key not in _BOUND_MEMO:
-        if len(_BOUND_MEMO) >= _BOUND_MEMO_SIZE:
-            _BOUND_MEMO.pop(next(iter(_BOUND_MEMO)))
-        _BOUND_MEMO[key] = _prove_state_bounds(F, G, lo, hi, y_lo, y_hi, design, method)
-    return _BOUND_MEMO[key].copy()
+    # memoised per process (``memo``): they depend on the design only, so
+    # rebuilding it at another word length reuses the verified ellipsoids
+    k = memo.key(method, float(y_lo), float(y_hi), float(design.rho), F, G, lo, hi, design.P)
+    return memo.cached("state_bounds", k, lambda: _prove_state_bounds(F, G, lo, hi, y_lo, y_hi, design, method))
 
 
 def _prove_state_bounds(F, G, lo, hi, y_lo, y_hi, design, method: str) -> np.ndarray:
@@ -955,9 +945,12 @@ def quantize(sampled, design, fp, heater_frac_bits=None, state_bound=None) -> Qu
     delta = fp.realization == "delta"
     W = np.concatenate([F - np.eye(n) if delta else F, G], axis=2)  # (M, n, nv)
     free_u = [fb is None for fb in heater_frac_bits]
-    best = _search_formats(W, F, G, X, f_max, f_u, free_u, fT, ws, wc, fp.scaling, delta, lo, hi,
-                           model.estimate_index, design.P)
-    f_x, f_u, (fv, coef, shift, accb, F_hat, G_hat), _ = best
+    # The search is pure and takes seconds: its pick (the formats) is
+    # memoised per process; the tables are rebuilt from it (milliseconds),
+    # so they are the arrays the search itself returns.
+    args = (W, F, G, X, f_max, f_u, free_u, fT, ws, wc, fp.scaling, delta, lo, hi, model.estimate_index, design.P)
+    f_x, f_u = memo.cached("formats", memo.key(*args), lambda: _search_formats(*args)[:2])
+    fv, coef, shift, accb, F_hat, G_hat = _tables(W, f_x, f_u, fT, ws, wc, fp.scaling, delta, uniform=True)
     amb_const = 0 if model.ambient_runtime else to_fixed(model.ambient_value, fT)
     return Quantized(
         state_width=ws, coef_width=wc, scaling=fp.scaling,
