@@ -88,3 +88,23 @@ def test_numpy_shift_matches_python():
     acc = np.array(EDGE64, dtype=np.int64)
     for s in (1, 7, 31, 62):
         assert [int(v) for v in (acc + (1 << (s - 1))) >> s] == [fx.round_shift(int(a), s) for a in EDGE64]
+
+
+def test_accumulator_bounds_are_the_contract():
+    """fixedpoint.acc_bound / form_a_bound (the one owner of the no-overflow
+    proofs that quantize and emit use) against their definitions, at the
+    int64 edge."""
+    vmax = fx.operand_max(2, 3, 32, ambient_const=-7)
+    assert vmax == [1 << 31, 1 << 31, 1 << 31, 1 << 31, 7]
+    assert fx.operand_max(1, 2, 24) == [1 << 23, 1 << 31, 1 << 31]
+    c = [-(1 << 15), 3, 0, 1 << 14, -2]
+    assert fx.acc_bound(c, vmax, 5) == sum(abs(a) * v for a, v in zip(c, vmax)) + 16
+    rows = [[1, -2, 0, 0, 1], [-5, 0, 0, 1, 0]]
+    w, s = 32, 20
+    worst = max(sum(abs(a) * v for a, v in zip(r, vmax)) for r in rows)
+    assert fx.form_a_bound(rows, vmax, s, w, False) == worst + fx.row_init_a(s, w)
+    assert fx.form_a_bound(rows, vmax, s, w, True) == worst + fx.row_init_a(s, w) + (1 << (w - 1 + s))
+    # the largest row the contract admits: one coefficient short of 2^63
+    s = 1
+    big = [(fx.INT64_MAX - 1) // (1 << 31)]
+    assert fx.acc_bound(big, [1 << 31], s) <= fx.INT64_MAX < fx.acc_bound([big[0] + 1], [1 << 31], s)

@@ -271,3 +271,25 @@ def test_fixed_vs_float_bound_is_tight_and_exact_plant_error_small(real):
     ratio = sweep.noise_gain_per_mode(q.F_hat, q.G_hat[:, :, m], q.estimate_index) / \
         sweep.noise_gain_per_mode(q.F, q.G[:, :, m], q.estimate_index)
     assert np.all(np.abs(ratio - 1) <= 0.1), ratio
+
+
+def test_memoised_rebuild_equals_a_fresh_build():
+    """core/memo.py: a rebuild served from the per-process memo (state
+    bounds, format pick, error-system bounds) gives what a build with the
+    memo cleared gives, and changing a returned array does not leak into a
+    later build."""
+    from pydesign.core import memo
+
+    first = pipeline.build(TOY, coef_bits=16)
+    first.quantized.state_bound[:] = -1.0                  # a caller scribbling on its result
+    hit = pipeline.build(TOY, coef_bits=16)
+    memo.clear()
+    fresh = pipeline.build(TOY, coef_bits=16)
+    for f in ("coef", "shift", "f_x", "f_u", "state_bound", "F_hat", "G_hat"):
+        a, b = getattr(hit.quantized, f), getattr(fresh.quantized, f)
+        assert a.dtype == b.dtype and a.strides == b.strides and np.array_equal(a, b), f
+    assert np.all(hit.quantized.state_bound > 0)
+    for f in ("estimate_error_bound", "mode_error", "adversarial_error", "estimate_error_method"):
+        assert getattr(hit.certificate, f) == getattr(fresh.certificate, f), f
+    # exact keys: -0.0 and 0.0 (equal as floats) are different inputs
+    assert memo.key(np.array([0.0])) != memo.key(np.array([-0.0])) and memo.key(0.0) != memo.key(-0.0)
