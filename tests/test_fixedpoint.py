@@ -108,3 +108,17 @@ def test_accumulator_bounds_are_the_contract():
     s = 1
     big = [(fx.INT64_MAX - 1) // (1 << 31)]
     assert fx.acc_bound(big, [1 << 31], s) <= fx.INT64_MAX < fx.acc_bound([big[0] + 1], [1 << 31], s)
+
+
+def test_to_fixed_array_is_to_fixed():
+    """The vector form used by the adversarial search gives to_fixed's
+    values: ties (round half up), negative ties, saturation at both ends."""
+    f = 16
+    t = 2.0 ** -f
+    x = np.array([0.0, -0.0, 0.5 * t, -0.5 * t, 1.5 * t, -1.5 * t, 2.5 * t, 1e-300, -1e-300, 299.99, -20.0,
+                  32767.99999, 32768.0, -32768.0, -32768.1, 1e12, -1e12, 750.0, 3.3e-5])
+    for width in (32, 24):
+        assert fx.to_fixed_array(x, f, width).tolist() == [fx.to_fixed(v, f, width) for v in x]
+    rng = np.random.default_rng(3)
+    y = rng.normal(0, 500, 2000)
+    assert fx.to_fixed_array(y, 20).tolist() == [fx.to_fixed(v, 20) for v in y]

@@ -330,7 +330,7 @@ def adversarial(q, model, es: ErrorSystem, N: int | None = None) -> Adversarial:
     """Largest ``|estimate_fixed - estimate_float|`` [degC] found: the worst
     sequences for ``+-e_est`` (:func:`worst_sequence`), quantized to the
     API formats, run through ``reference.run_fixed`` and ``run_float``."""
-    from .fixedpoint import to_fixed
+    from .fixedpoint import to_fixed, to_fixed_array
     from .reference import run_fixed, run_float
 
     n, m = q.n_states, q.n_heaters
@@ -342,10 +342,10 @@ def adversarial(q, model, es: ErrorSystem, N: int | None = None) -> Adversarial:
         v, sig, y0, w = worst_sequence(es, c, N)
         u = np.zeros((N, q.n_api_inputs), dtype=np.int64)
         for j in range(m):
-            u[:, j] = [to_fixed(x, int(q.f_u[j])) for x in w[:, j]]
+            u[:, j] = to_fixed_array(w[:, j], int(q.f_u[j]))
         if q.ambient_runtime:
-            u[:, m] = [to_fixed(x, q.f_T) for x in w[:, m + 1]]
-        y = np.array([to_fixed(x, q.f_T) for x in w[:, m]], dtype=np.int64)
+            u[:, m] = to_fixed_array(w[:, m + 1], q.f_T)
+        y = to_fixed_array(w[:, m], q.f_T)
         y0i = to_fixed(y0, q.f_T)
         tr = run_fixed(q, y0i, sig, u, y)
         uf = u[:, :m] * np.ldexp(1.0, -q.f_u.astype(int))

@@ -121,6 +121,15 @@ def to_fixed(x: float, frac_bits: int, width: int = 32) -> int:
     return saturate(q, width)[0]
 
 
+def to_fixed_array(x: np.ndarray, frac_bits: int, width: int = 32) -> np.ndarray:
+    """:func:`to_fixed` of every element of the float array ``x`` (int64,
+    the same values: the same float product and ``floor(. + 1/2)``, then the
+    clamp; x finite)."""
+    lo, hi = int_range(width)
+    q = np.floor(np.asarray(x, dtype=np.float64) * (2.0 ** frac_bits) + 0.5)
+    return np.clip(q, lo, hi).astype(np.int64)
+
+
 # ------------------------------------------- fast row form (pd_fixed.h mirror)
 U64 = (1 << 64) - 1
 
