@@ -782,14 +782,16 @@ def _search_formats(W, F, G, X, f_max, f_u0, free_u, fT, ws, wc, scaling, delta,
         # min over top of (exact, proxy, position in top), by branch and
         # bound: a candidate is dropped as soon as one held mode exceeds the
         # best exact error so far (the same pick as evaluating them all).
-        best_key, order = None, list(range(len(top)))
+        # The best so far's worst modes go first (most candidates drop at one).
+        best_key, order, modes = None, list(range(len(top))), list(range(M))
         order.sort(key=lambda t: cache[top[t]][0])
         for t in order:
             k = top[t]
-            ex = _exact_error(cache[k][1], k[0], F, G, lo, hi, fT, est,
-                              stop_above=None if best_key is None else best_key[0])
-            if ex is not None and (best_key is None or (ex, cache[k][0], t) < best_key):
-                best_key = (ex, cache[k][0], t)
+            got = _exact_error(cache[k][1], k[0], F, G, lo, hi, fT, est,
+                               stop_above=None if best_key is None else best_key[0], modes=modes)
+            if got is not None and (best_key is None or (got[0], cache[k][0], t) < best_key):
+                best_key = (got[0], cache[k][0], t)
+                modes = sorted(range(M), key=lambda md: -got[1][md])
         k = top[best_key[2]]
         fx, fu = list(k[0]), list(k[1])
     else:
@@ -801,11 +803,14 @@ def _search_formats(W, F, G, X, f_max, f_u0, free_u, fT, ws, wc, scaling, delta,
     return np.array(fx, dtype=np.int64), np.array(fu, dtype=np.int64), tabs, S
 
 
-def _exact_error(tabs, f_x, F, G, lo, hi, fT: int, est: int, stop_above: float | None = None) -> float | None:
+def _exact_error(tabs, f_x, F, G, lo, hi, fT: int, est: int, stop_above: float | None = None,
+                 modes=None) -> tuple[float, list] | None:
     """Largest over the modes of the exact worst-case estimate error with
-    that mode held (``errbound.mode_l1``) for candidate tables; inf if
-    it cannot be computed. With ``stop_above``: None as soon as one mode
-    exceeds it (the candidate cannot be the smallest)."""
+    that mode held (``errbound.mode_l1``) for candidate tables, and the
+    per-mode values (M,) (-inf where not computed); inf if it cannot be
+    computed. ``modes``: the evaluation order (the maximum does not depend
+    on it). With ``stop_above``: None as soon as one mode exceeds it (the
+    candidate cannot be the smallest)."""
     from types import SimpleNamespace
 
     from . import errbound
@@ -817,15 +822,16 @@ def _exact_error(tabs, f_x, F, G, lo, hi, fT: int, est: int, stop_above: float |
     es = errbound.error_system(q, lo, hi, float(lo[m]), float(hi[m]))
     row = np.zeros((1, 2 * n))
     row[0, n + est] = 1.0
-    worst = 0.0
-    for k in range(M):
+    worst, per = 0.0, [-np.inf] * M
+    for k in (range(M) if modes is None else modes):
         b = errbound.mode_l1(es, k, row, rel_tol=1e-3)
-        worst = float("inf") if b is None else max(worst, float(b[0]))
+        per[k] = float("inf") if b is None else float(b[0])
+        worst = max(worst, per[k])
         if stop_above is not None and worst > stop_above:
             return None
         if b is None:
-            return worst
-    return worst
+            return worst, per
+    return worst, per
 
 
 def _split_rows(coef, wc: int, shift=None, ws: int = 32, delta: bool = False) -> np.ndarray:
