@@ -256,8 +256,11 @@ def _costates(AT, sig, c_end):
     N = len(sig)
     C = np.empty((N + 1, len(c_end)))
     C[N] = c_end
-    for t in range(N - 1, -1, -1):
-        C[t] = AT[sig[t]] @ C[t + 1]
+    ATk = [AT[k] for k in range(len(AT))]       # the same (transposed) views, indexed once
+    c = C[N]
+    for t, k in zip(range(N - 1, -1, -1), np.asarray(sig)[::-1].tolist()):
+        c = ATk[k] @ c
+        C[t] = c
     return C
 
 
@@ -273,14 +276,13 @@ def _greedy_sweep(A, B, BT, C, z, wc, half) -> np.ndarray:
     GC = GC[..., 0]
     gw, ga = GC @ wc, np.abs(GC) @ half                          # (N, M) each, added in the same order
     Bw = (B[None] @ (wc + np.where(GC > 0, half, -half))[..., None])[..., 0]   # (N, M, 2n)
-    new = np.empty(N, dtype=np.int64)
-    Cn = C[1:]
-    for t in range(N):
+    new = []
+    for c, g1, g2, bw in zip(C[1:], gw, ga, Bw):          # row views: the same operands, less indexing
         Az = A @ z
-        k = int((Az @ Cn[t] + gw[t] + ga[t]).argmax())
-        new[t] = k
-        z = Az[k] + Bw[t, k]
-    return new
+        k = int((Az @ c + g1 + g2).argmax())
+        new.append(k)
+        z = Az[k] + bw[k]
+    return np.array(new, dtype=np.int64)
 
 
 def worst_sequence(es: ErrorSystem, c_end: np.ndarray, N: int, iters: int = 8):
