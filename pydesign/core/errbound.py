@@ -31,7 +31,6 @@ instead:
 """
 from __future__ import annotations
 
-import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -79,12 +78,6 @@ def error_system(q, lo: np.ndarray, hi: np.ndarray, y_lo: float, y_hi: float) ->
     return ErrorSystem(A, B, blo, bhi, float(y_lo), float(y_hi), s0, e0, n)
 
 
-def _h0(es: ErrorSystem, c: np.ndarray) -> np.ndarray:
-    """Support of the start set for costates c (..., 2n)."""
-    s = c @ es.s0
-    return np.maximum(s * es.y_lo, s * es.y_hi) + np.abs(c[..., es.n:]) @ es.e0
-
-
 def _contraction(A: np.ndarray) -> tuple[np.ndarray, float] | None:
     """A verified quadratic contraction ``||A z||_Q <= rho ||z||_Q`` of one
     mode (Q from the discrete Lyapunov equation, rho by ``eigh``)."""
@@ -128,23 +121,29 @@ def mode_l1(es: ErrorSystem, k: int, rows: np.ndarray, rel_tol: float = 1e-6,
     pows, AB = np.array(pows), pows[-1] @ A
     R = np.asarray(rows, float)
     K = len(R)
-    best = {1: np.full(K, -np.inf), -1: np.full(K, -np.inf)}
-    cum = {1: np.zeros(K), -1: np.zeros(K)}
+    best = np.full((2, K), -np.inf)               # [+r, -r]
+    cum = np.zeros((2, K))
+    zero = np.zeros((2, 1, K))
     Ct, steps = R.copy(), 0
     while True:
         blk = np.einsum("in,bnm->bim", Ct, pows)      # (Bk, K, 2n): r' A^(t+b)
         V = blk @ B
-        for sg in (1, -1):
-            h = sg * (V @ wc) + np.abs(V) @ half
-            pre = cum[sg] + np.concatenate([np.zeros((1, K)), np.cumsum(h, axis=0)[:-1]])
-            best[sg] = np.maximum(best[sg], np.max(pre + _h0(es, sg * blk), axis=0))
-            cum[sg] = cum[sg] + h.sum(axis=0)
+        # both signs from one evaluation: negating the costate negates these
+        # products and sums exactly, and |.| does not see the sign
+        Vw, Va = V @ wc, np.abs(V) @ half
+        s0 = blk @ es.s0
+        H = np.stack([Vw + Va, -Vw + Va])              # (2, Bk, K)
+        S = np.stack([s0, -s0])
+        H0 = np.maximum(S * es.y_lo, S * es.y_hi) + np.abs(blk[..., es.n:]) @ es.e0
+        pre = cum[:, None, :] + np.concatenate([zero, np.cumsum(H, axis=1)[:, :-1]], axis=1)
+        best = np.maximum(best, np.max(pre + H0, axis=1))
+        cum = cum + np.stack([H[0].sum(axis=0), H[1].sum(axis=0)])
         Ct = Ct @ AB
         steps += Bk
         if not np.all(np.isfinite(Ct)):
             return None
         tail = np.sqrt(np.einsum("in,nm,im->i", Ct, Qi, Ct)) * tail_gain
-        out = np.maximum(np.maximum(best[1], cum[1] + tail), np.maximum(best[-1], cum[-1] + tail))
+        out = np.maximum(np.maximum(best[0], cum[0] + tail), np.maximum(best[1], cum[1] + tail))
         if np.all(tail <= rel_tol * np.maximum(np.abs(out), 1e-300)) or steps >= max_steps:
             break
     return out * (1 + 1e-6) + 1e-15
@@ -205,7 +204,8 @@ class _AugEllipsoid:
         self.prob = cp.Problem(cp.Minimize(cp.sum(t)), cons)
 
     def solve(self, lam: float) -> np.ndarray | None:
-        import cvxpy as cp
+        """Minimise at ``lam``; the verified bound (:meth:`verify`) or None."""
+        from .quantize import solve_unverified
 
         if self.structured:
             from .quantize import structured_ellipsoid
@@ -213,15 +213,8 @@ class _AugEllipsoid:
             out = structured_ellipsoid(self.At, self.H, self.z0, lam, self.R.T @ self.R)
             return None if out is None else self.verify(lam, *out)
         self.om.value = 1.0 - lam
-        try:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")
-                self.prob.solve(solver=self.solver, **({"max_iter": 200} if self.solver == "CLARABEL" else {}))
-        except (cp.error.SolverError, ValueError, ArithmeticError):
-            return None
-        if self.Q.value is None or self.mu.value is None:
-            return None
-        return self.verify(lam, self.Q.value, self.mu.value)
+        got = solve_unverified(self.prob, self.solver, 200, self.Q, self.mu)
+        return None if got is None else self.verify(lam, *got)
 
     def verify(self, lam: float, Q: np.ndarray, mu: np.ndarray) -> np.ndarray | None:
         """Independent ``eigvalsh`` check (the A'QA form); the bound on
@@ -274,9 +267,33 @@ def _costates(AT, sig, c_end):
     N = len(sig)
     C = np.empty((N + 1, len(c_end)))
     C[N] = c_end
-    for t in range(N - 1, -1, -1):
-        C[t] = AT[sig[t]] @ C[t + 1]
+    ATk = [AT[k] for k in range(len(AT))]       # the same (transposed) views, indexed once
+    c = C[N]
+    for t, k in zip(range(N - 1, -1, -1), np.asarray(sig)[::-1].tolist()):
+        c = ATk[k] @ c
+        C[t] = c
     return C
+
+
+def _greedy_sweep(A, B, BT, C, z, wc, half) -> np.ndarray:
+    """One Hamiltonian sweep of :func:`worst_sequence`: at each step the mode
+    maximising ``(A_k z)' c + max_w (B_k' c)' w`` for the costate
+    ``c = C[t + 1]``, then ``z <- A_k z + B_k w``. Everything that does not
+    depend on ``z`` (``B_k' c``, its support over the box, the bang-bang
+    input's ``B_k w``) is evaluated for all steps at once with the same
+    per-step products (same values); only ``A z`` stays sequential."""
+    N = len(C) - 1
+    GC = BT[None] @ C[1:, None, :, None]                      # (N, M, d, 1): B_k' c_t
+    GC = GC[..., 0]
+    gw, ga = GC @ wc, np.abs(GC) @ half                          # (N, M) each, added in the same order
+    Bw = (B[None] @ (wc + np.where(GC > 0, half, -half))[..., None])[..., 0]   # (N, M, 2n)
+    new = []
+    for c, g1, g2, bw in zip(C[1:], gw, ga, Bw):          # row views: the same operands, less indexing
+        Az = A @ z
+        k = int((Az @ c + g1 + g2).argmax())
+        new.append(k)
+        z = Az[k] + bw[k]
+    return np.array(new, dtype=np.int64)
 
 
 def worst_sequence(es: ErrorSystem, c_end: np.ndarray, N: int, iters: int = 8):
@@ -307,16 +324,7 @@ def worst_sequence(es: ErrorSystem, c_end: np.ndarray, N: int, iters: int = 8):
         if v <= cur + 1e-12 * abs(cur):
             break
         cur = v
-        z = y0 * es.s0
-        new = np.empty_like(sig)
-        for t in range(N):
-            c = C[t + 1]
-            Az = es.A @ z
-            gc = BT @ c
-            k = int(np.argmax(Az @ c + gc @ wc + np.abs(gc) @ half))
-            new[t] = k
-            z = Az[k] + B[k] @ (wc + np.where(gc[k] > 0, half, -half))
-        sig = new
+        sig = _greedy_sweep(es.A, B, BT, C, y0 * es.s0, wc, half)
     v, sig = best
     _, C, y0 = value(sig)
     V = np.einsum("tnd,tn->td", B[sig], C[1:])
@@ -335,7 +343,7 @@ def adversarial(q, model, es: ErrorSystem, N: int | None = None) -> Adversarial:
     """Largest ``|estimate_fixed - estimate_float|`` [degC] found: the worst
     sequences for ``+-e_est`` (:func:`worst_sequence`), quantized to the
     API formats, run through ``reference.run_fixed`` and ``run_float``."""
-    from .fixedpoint import to_fixed
+    from .fixedpoint import to_fixed, to_fixed_array
     from .reference import run_fixed, run_float
 
     n, m = q.n_states, q.n_heaters
@@ -347,10 +355,10 @@ def adversarial(q, model, es: ErrorSystem, N: int | None = None) -> Adversarial:
         v, sig, y0, w = worst_sequence(es, c, N)
         u = np.zeros((N, q.n_api_inputs), dtype=np.int64)
         for j in range(m):
-            u[:, j] = [to_fixed(x, int(q.f_u[j])) for x in w[:, j]]
+            u[:, j] = to_fixed_array(w[:, j], int(q.f_u[j]))
         if q.ambient_runtime:
-            u[:, m] = [to_fixed(x, q.f_T) for x in w[:, m + 1]]
-        y = np.array([to_fixed(x, q.f_T) for x in w[:, m]], dtype=np.int64)
+            u[:, m] = to_fixed_array(w[:, m + 1], q.f_T)
+        y = to_fixed_array(w[:, m], q.f_T)
         y0i = to_fixed(y0, q.f_T)
         tr = run_fixed(q, y0i, sig, u, y)
         uf = u[:, :m] * np.ldexp(1.0, -q.f_u.astype(int))

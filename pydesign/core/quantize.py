@@ -33,7 +33,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import DesignError
-from .fixedpoint import INT64_MAX, to_fixed
+from . import memo
+from .fixedpoint import INT64_MAX, acc_bound, form_a_bound, operand_max, to_fixed
 
 
 @dataclass(frozen=True)
@@ -228,6 +229,25 @@ def checked_invariant_ellipsoid(A: np.ndarray, H: np.ndarray, z0, lam: float, Q:
     return Qv
 
 
+def solve_unverified(prob, solver: str, max_iter: int, *variables) -> tuple | None:
+    """Solve the compiled cvxpy problem ``prob`` with ``solver`` (CLARABEL:
+    at most ``max_iter`` iterations) and return the values of
+    ``variables``, or None when the solver fails or leaves one unset. The
+    status is ignored ("inaccurate" is fine): the caller verifies the values
+    independently. One owner for the invariant-ellipsoid SDPs here and in
+    ``errbound``."""
+    import cvxpy as cp
+
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            prob.solve(solver=solver, **({"max_iter": max_iter} if solver == "CLARABEL" else {}))
+    except (cp.error.SolverError, ValueError, ArithmeticError):
+        return None
+    vals = tuple(v.value for v in variables)
+    return None if any(x is None for x in vals) else vals
+
+
 class _EllipsoidSDP:
     """Invariant-ellipsoid SDP for one centre ``xc``, compiled once (cvxpy
     parameters ``1 - lam`` and the objective weights); every solution is
@@ -286,23 +306,14 @@ class _EllipsoidSDP:
     def solve(self, lam: float, weights: np.ndarray) -> np.ndarray | None:
         """Minimise ``weights . diag(Q^-1)`` at ``lam``; the verified bound
         on ``|xa_i|`` (n,), or None if the solution does not verify."""
-        import cvxpy as cp
-
         if self.structured:
             out = structured_ellipsoid(self.Ft, self.H, self.z0, lam,
                                        np.diag(np.asarray(weights, float)))
             return None if out is None else self.verify(lam, *out)
         self.om.value, self.wts.value = 1.0 - lam, np.asarray(weights, float)
-        try:
-            with warnings.catch_warnings():  # "inaccurate" is fine: verified below
-                warnings.simplefilter("ignore")
-                # a capped iteration count: an inaccurate answer is fine (verified)
-                self.prob.solve(solver=self.solver, **({"max_iter": 100} if self.solver == "CLARABEL" else {}))
-        except (cp.error.SolverError, ValueError, ArithmeticError):
-            return None
-        if self.Q.value is None or self.mu.value is None:
-            return None
-        return self.verify(lam, self.Q.value, self.mu.value)
+        # a capped iteration count: an inaccurate answer is fine (verified)
+        got = solve_unverified(self.prob, self.solver, 100, self.Q, self.mu)
+        return None if got is None else self.verify(lam, *got)
 
     def verify(self, lam: float, Q: np.ndarray, mu: np.ndarray) -> np.ndarray | None:
         """Independent check of ``(lam, Q, mu)`` with ``eigvalsh`` (the F'QF
@@ -583,11 +594,17 @@ def _row(Mrow: np.ndarray, fxi: int, fv: np.ndarray, vmax: list[int], wc: int,
     """Integer row and shift: the largest shift ``s`` whose coefficients
     fit ``wc`` bits and whose worst-case accumulator fits int64."""
     cmax = (1 << (wc - 1)) - 1
+    xs = [float(m) for m in Mrow]
+    fs = [int(f) for f in fv]
+    # the entry most likely to overflow first: rejects most shifts with one rounding
+    top = max(range(len(xs)), key=lambda j: abs(xs[j]) * 2.0 ** (fxi - fs[j])) if xs else None
     for s in range(min(s_max, _row_start(Mrow, fxi, fv, wc)), 0, -1):
-        c = [_round_half_up(float(m), fxi + s - int(f)) for m, f in zip(Mrow, fv)]
+        if top is not None and abs(_round_half_up(xs[top], fxi + s - fs[top])) > cmax:
+            continue
+        c = [_round_half_up(x, fxi + s - f) for x, f in zip(xs, fs)]
         if max(abs(x) for x in c) > cmax:
             continue
-        acc = sum(abs(x) * v for x, v in zip(c, vmax)) + (1 << (s - 1))
+        acc = acc_bound(c, vmax, s)
         if acc <= INT64_MAX:
             return c, s, acc
     raise DesignError("a coefficient is too large for the coefficient word length even with shift 1; "
@@ -627,7 +644,7 @@ def _tables(W, f_x, f_u, fT, ws, wc, scaling, delta, uniform: bool = False, patt
     M, n, _ = W.shape
     m = len(f_u)
     fv = np.concatenate([f_x, f_u, [fT, fT]]).astype(np.int64)
-    vmax = [1 << (ws - 1)] * n + [1 << 31] * (m + 2)
+    vmax = operand_max(n, m + 2, ws)
     coef = np.zeros(W.shape, dtype=np.int64)
     shift = np.zeros((M, n), dtype=np.int64)
     accb = np.zeros((M, n), dtype=object)
@@ -652,7 +669,7 @@ def _tables(W, f_x, f_u, fT, ws, wc, scaling, delta, uniform: bool = False, patt
         coef = np.where(pattern[None], coef, 0)
         for k in range(M):
             for i in range(n):
-                accb[k, i] = sum(abs(int(x)) * v for x, v in zip(coef[k, i], vmax)) + (1 << (int(shift[k, i]) - 1))
+                accb[k, i] = acc_bound(coef[k, i], vmax, int(shift[k, i]))
     # Exact dyadic values: c * 2**(fv_j - f_x_i - s_i) (exact in float64).
     expo = fv[None, None, :] - f_x[None, :, None] - shift[:, :, None]
     What = np.ldexp(coef.astype(np.float64), expo.astype(np.int64))
@@ -706,6 +723,31 @@ def _error_proxy(F_hat, G_hat, F, G, X, f_x, fT, ws, P, lo, hi, est) -> float:
     return float(err[est])
 
 
+class _Axis0Convolver:
+    """Full linear convolution along axis 0 of a fixed ``a`` (N, ...) with
+    arrays ``b`` (N, ...) broadcasting against it: the same operations as
+    ``scipy.signal.fftconvolve(a, b, axes=0)`` (real FFTs of length
+    ``next_fast_len(2N - 1)``, so the same values), with ``a``'s spectrum
+    computed once and without importing ``scipy.signal`` (~0.5 s)."""
+
+    def __init__(self, a: np.ndarray):
+        from scipy import fft as sp_fft
+
+        self.fft, self.N = sp_fft, a.shape[0]
+        self.L = 2 * self.N - 1
+        self.shape = [sp_fft.next_fast_len(self.L, True)]
+        self.a = a
+        self.sa = sp_fft.rfftn(a, self.shape, axes=[0]) if self.N > 1 else None
+
+    def __call__(self, b: np.ndarray) -> np.ndarray:
+        if b.shape[0] != self.N:
+            raise ValueError("both operands need the same length along axis 0")
+        if self.N == 1:                     # fftconvolve drops length-1 axes: a plain product
+            return self.a * b
+        sb = self.fft.rfftn(b, self.shape, axes=[0])
+        return self.fft.irfftn(self.sa * sb, self.shape, axes=[0])[:self.L].copy()
+
+
 def sensitivity(F: np.ndarray, G: np.ndarray, lo, hi, y_lo: float, y_hi: float, est: int,
                 tol: float = 1e-6, cap: int = 40000) -> tuple[np.ndarray, np.ndarray]:
     """First-order worst-case effect [degC] of coefficient and rounding
@@ -722,8 +764,6 @@ def sensitivity(F: np.ndarray, G: np.ndarray, lo, hi, y_lo: float, y_hi: float, 
     error to first order (ignoring the error's effect on the dynamics).
 
     Returns ``S`` (M, n, nv) and ``R`` (M, n) = ``sum_t |g_i(t)|``."""
-    from scipy.signal import fftconvolve
-
     M, n, _ = F.shape
     d = G.shape[2]
     wc, half = (lo + hi) / 2, (hi - lo) / 2
@@ -752,9 +792,10 @@ def sensitivity(F: np.ndarray, G: np.ndarray, lo, hi, y_lo: float, y_hi: float, 
         A1, A0 = np.abs(g).sum(axis=0), g.sum(axis=0)
         R[k] = A1
         S[k, :, n:] = A1[:, None] * half[None, :] + np.abs(A0)[:, None] * np.abs(wc)[None, :]
+        conv = _Axis0Convolver(g[:, :, None])
         for j in range(n):
             # (2N-1, n, d): from the inputs through x_j and an injection into row i to the estimate
-            h = fftconvolve(g[:, :, None], P[:, j, None, :], axes=0)
+            h = conv(P[:, j, None, :])
             S[k, :, j] = (np.abs(h) @ half).sum(axis=0) + np.abs(h.sum(axis=0) @ wc) + \
                 A1 * np.abs(s1[:, j]).max() * ymax
     return S, R
@@ -862,8 +903,20 @@ def _search_formats(W, F, G, X, f_max, f_u0, free_u, fT, ws, wc, scaling, delta,
     top = [k for k in dict.fromkeys([k for _, k in ranked[:4]] + [(tuple(a), tuple(b)) for a, b in ends])
            if cache[k][1] is not None and np.isfinite(cache[k][0])]
     if top:
-        exact = {k: _exact_error(cache[k][1], k[0], F, G, lo, hi, fT, est) for k in top}
-        k = min(top, key=lambda t: (exact[t], cache[t][0]))
+        # min over top of (exact, proxy, position in top), by branch and
+        # bound: a candidate is dropped as soon as one held mode exceeds the
+        # best exact error so far (the same pick as evaluating them all).
+        # The best so far's worst modes go first (most candidates drop at one).
+        best_key, order, modes = None, list(range(len(top))), list(range(M))
+        order.sort(key=lambda t: cache[top[t]][0])
+        for t in order:
+            k = top[t]
+            got = _exact_error(cache[k][1], k[0], F, G, lo, hi, fT, est,
+                               stop_above=None if best_key is None else best_key[0], modes=modes)
+            if got is not None and (best_key is None or (got[0], cache[k][0], t) < best_key):
+                best_key = (got[0], cache[k][0], t)
+                modes = sorted(range(M), key=lambda md: -got[1][md])
+        k = top[best_key[2]]
         fx, fu = list(k[0]), list(k[1])
     else:
         fx, fu = min(ends, key=lambda e: score(*e)[0])
@@ -874,10 +927,14 @@ def _search_formats(W, F, G, X, f_max, f_u0, free_u, fT, ws, wc, scaling, delta,
     return np.array(fx, dtype=np.int64), np.array(fu, dtype=np.int64), tabs, S
 
 
-def _exact_error(tabs, f_x, F, G, lo, hi, fT: int, est: int) -> float:
+def _exact_error(tabs, f_x, F, G, lo, hi, fT: int, est: int, stop_above: float | None = None,
+                 modes=None) -> tuple[float, list] | None:
     """Largest over the modes of the exact worst-case estimate error with
-    that mode held (``errbound.mode_l1``) for candidate tables; inf if
-    it cannot be computed."""
+    that mode held (``errbound.mode_l1``) for candidate tables, and the
+    per-mode values (M,) (-inf where not computed); inf if it cannot be
+    computed. ``modes``: the evaluation order (the maximum does not depend
+    on it). With ``stop_above``: None as soon as one mode exceeds it (the
+    candidate cannot be the smallest)."""
     from types import SimpleNamespace
 
     from . import errbound
@@ -889,13 +946,16 @@ def _exact_error(tabs, f_x, F, G, lo, hi, fT: int, est: int) -> float:
     es = errbound.error_system(q, lo, hi, float(lo[m]), float(hi[m]))
     row = np.zeros((1, 2 * n))
     row[0, n + est] = 1.0
-    worst = 0.0
-    for k in range(M):
+    worst, per = 0.0, [-np.inf] * M
+    for k in (range(M) if modes is None else modes):
         b = errbound.mode_l1(es, k, row, rel_tol=1e-3)
+        per[k] = float("inf") if b is None else float(b[0])
+        worst = max(worst, per[k])
+        if stop_above is not None and worst > stop_above:
+            return None
         if b is None:
-            return float("inf")
-        worst = max(worst, float(b[0]))
-    return worst
+            return worst, per
+    return worst, per
 
 
 def _split_rows(coef, wc: int, shift=None, ws: int = 32, delta: bool = False) -> np.ndarray:
@@ -913,14 +973,12 @@ def _split_rows(coef, wc: int, shift=None, ws: int = 32, delta: bool = False) ->
     out = [((a <= 65535) if wc <= 16 else np.ones(len(a), bool)) & (neg + pos <= 65536)]
     if shift is not None:
         M, n, nv = coef.shape
-        vmax = [1 << (ws - 1)] * n + [1 << 31] * (nv - n)
+        vmax = operand_max(n, nv - n, ws)
         fa = np.zeros(n, dtype=bool)
         for i in range(n):
             sh = int(shift[:, i].min())
             if ws + sh <= 62 and (shift[:, i] == sh).all():
-                worst = max(sum(abs(int(x)) * v for x, v in zip(coef[k, i], vmax)) for k in range(M))
-                worst += (1 << (ws - 1 + sh)) + (1 << (sh - 1)) + ((1 << (ws - 1 + sh)) if delta else 0)
-                fa[i] = worst <= INT64_MAX
+                fa[i] = form_a_bound(coef[:, i], vmax, sh, ws, delta) <= INT64_MAX
         out.append(fa)
     return np.array(out)
 
@@ -965,6 +1023,13 @@ def state_bounds(sampled, design, method: str = "ellipsoid") -> np.ndarray:
 def _state_bounds(F, G, lo, hi, y_lo, y_hi, design, method: str = "ellipsoid") -> np.ndarray:
     if method not in ("ellipsoid", "polytope"):
         raise ValueError(f"unknown state bound method {method!r}")
+    # memoised per process (``memo``): they depend on the design only, so
+    # rebuilding it at another word length reuses the verified ellipsoids
+    k = memo.key(method, float(y_lo), float(y_hi), float(design.rho), F, G, lo, hi, design.P)
+    return memo.cached("state_bounds", k, lambda: _prove_state_bounds(F, G, lo, hi, y_lo, y_hi, design, method))
+
+
+def _prove_state_bounds(F, G, lo, hi, y_lo, y_hi, design, method: str) -> np.ndarray:
     X = state_bound(F, G, design.P, design.rho, lo, hi, y_lo, y_hi)
     Xe = ellipsoid_bound(F, G, lo, hi, y_lo, y_hi, design.rho)
     if Xe is not None:
@@ -1010,9 +1075,12 @@ def quantize(sampled, design, fp, heater_frac_bits=None, state_bound=None) -> Qu
     delta = fp.realization == "delta"
     W = np.concatenate([F - np.eye(n) if delta else F, G], axis=2)  # (M, n, nv)
     free_u = [fb is None for fb in heater_frac_bits]
-    best = _search_formats(W, F, G, X, f_max, f_u, free_u, fT, ws, wc, fp.scaling, delta, lo, hi,
-                           model.estimate_index, design.P)
-    f_x, f_u, (fv, coef, shift, accb, F_hat, G_hat), _ = best
+    # The search is pure and takes seconds: its pick (the formats) is
+    # memoised per process; the tables are rebuilt from it (milliseconds),
+    # so they are the arrays the search itself returns.
+    args = (W, F, G, X, f_max, f_u, free_u, fT, ws, wc, fp.scaling, delta, lo, hi, model.estimate_index, design.P)
+    f_x, f_u = memo.cached("formats", memo.key(*args), lambda: _search_formats(*args)[:2])
+    fv, coef, shift, accb, F_hat, G_hat = _tables(W, f_x, f_u, fT, ws, wc, fp.scaling, delta, uniform=True)
     amb_const = 0 if model.ambient_runtime else to_fixed(model.ambient_value, fT)
     return Quantized(
         state_width=ws, coef_width=wc, scaling=fp.scaling,
