@@ -231,9 +231,10 @@ def test_surface_layer_template_and_region_scale():
     """The surface-layer structure: a thin sensed node 0 ahead of the
     template's heated node 0 (heater stays there), the template's per-mode
     node-0 losses on the layer; its fast pole scales the region grid up."""
+    from pydesign.resources import example
     from pydesign.studies import fit
 
-    template = _spec.parse(fit.DEFAULT_TEMPLATE, "default")
+    template, _ = _spec.load(example(fit.DEFAULT_TEMPLATE))
     T = 4.0
     t = fit.layer_template(template, T)
     th = t.thermal
