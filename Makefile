@@ -17,11 +17,11 @@ demo: $(STAMP)
 	$(BIN)/pydesign demo
 
 test: $(STAMP)
-	$(BIN)/python -m pytest -q -n 2
+	$(BIN)/python -m pytest -q -n 2 --dist worksteal
 
 # The quick loop: everything but the slow tier (tests/conftest.py).
 test-quick: $(STAMP)
-	$(BIN)/python -m pytest -q -n 2 -m "not slow"
+	$(BIN)/python -m pytest -q -n 2 --dist worksteal -m "not slow"
 
 bench: $(STAMP)
 	$(BIN)/python bench/bench_core.py

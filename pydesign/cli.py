@@ -90,11 +90,14 @@ def _check_modes(result, log):
 
 def cmd_simulate(args) -> int:
     from . import atomic
-    from .core import pipeline
+    from .core import model, pipeline, spec
     from .studies import data, replay
 
+    # the log is checked against the model before the (seconds-long) certified build
+    mdl = model.build(spec.load(args.config)[0])
+    log = data.load_log(args.data, [s.name for s in mdl.inputs], mdl.ambient_value)
+    replay.check_log(mdl, log)
     result = pipeline.build(args.config)
-    log = data.load_log(args.data, [s.name for s in result.model.inputs], result.model.ambient_value)
     rep = replay.run(result, log, args.backend)
     with atomic.atomic_file(args.out) as tmp:
         data.write_csv(tmp, replay.columns(result, rep))

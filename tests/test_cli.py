@@ -113,24 +113,36 @@ def test_check_not_a_design_folder(tmp_path):
     assert_one_line_error(run("check", tmp_path), "design.json")
 
 
+@pytest.fixture(scope="module")
+def simulated(tmp_path_factory):
+    """backend -> CSV written by ``pydesign simulate`` of the fuser on one
+    log (each backend run once per module)."""
+    cache = {}
+
+    def get(backend: str) -> Path:
+        if backend not in cache:
+            out = tmp_path_factory.mktemp("sim") / f"{backend}.csv"
+            r = run("simulate", ROOT / "examples" / "fuser.toml", "--data", DATA, "--backend", backend,
+                    "--out", out)
+            assert r.returncode == 0, r.stderr
+            cache[backend] = out
+        return cache[backend]
+    return get
+
+
 @pytest.mark.parametrize("backend", ["float", "fixed", "c"])
-def test_simulate_backends(tmp_path, backend):
-    out = tmp_path / f"{backend}.csv"
-    r = run("simulate", ROOT / "examples" / "fuser.toml", "--data", DATA, "--backend", backend, "--out", out)
-    assert r.returncode == 0, r.stderr
+def test_simulate_backends(simulated, backend):
+    out = simulated(backend)
     head = out.read_text().splitlines()[0].split(",")
     assert head == ["t_s", "mode", "u_w", "y_sensor_c", "theta_true_c", "ambient_c", "theta_est_c"]
     est = np.loadtxt(out, delimiter=",", skiprows=1)[:, -1]
     assert len(est) == 3600 and np.all(np.isfinite(est))
 
 
-def test_fixed_and_c_backends_identical(tmp_path):
-    outs = {}
-    for b in ("fixed", "c"):
-        outs[b] = tmp_path / f"{b}.csv"
-        assert run("simulate", ROOT / "examples" / "fuser.toml", "--data", DATA, "--backend", b,
-                   "--out", outs[b]).returncode == 0
-    assert outs["fixed"].read_text() == outs["c"].read_text()
+def test_fixed_and_c_backends_identical(simulated):
+    """The generated C (compiled through cffi) and the Python integer
+    reference write the same file, byte for byte."""
+    assert simulated("fixed").read_text() == simulated("c").read_text()
 
 
 def test_generate_check_demo(tmp_path):

@@ -53,6 +53,9 @@ class Replay:
 def check_log(result, log: data.Log) -> None:
     """Refuse a log the design does not cover: unknown mode ids, samples
     outside the declared ranges (counted per signal, first line named).
+    ``result`` is a :class:`~pydesign.core.pipeline.PipelineResult` or just
+    its :class:`~pydesign.core.model.SwitchedModel` (so a bad log is refused
+    before the design is built).
 
     Raises
     ------
@@ -60,7 +63,7 @@ def check_log(result, log: data.Log) -> None:
         One line naming the signal, the count, the first offending line and
         the design-file key to widen.
     """
-    mdl = result.model
+    mdl = getattr(result, "model", result)
     bad = np.unique(log.mode[log.mode >= mdl.n_modes])
     if bad.size:
         raise DesignError(f"{log.name}: mode ids {bad.tolist()} not in the model "
