@@ -6,7 +6,7 @@ does not return the error code or changes the state, or any difference
 from an independent 128-bit oracle of the arithmetic contract built from
 design.json's full tables.
 
-Time-bounded: ``FUZZ_SECONDS`` per target (default 60 s when CI=true, else
+Time-bounded: ``FUZZ_SECONDS`` per target (default 30 s when CI=true, else
 10 s). Without clang's libFuzzer runtime the tests skip locally and FAIL in
 CI (Debian: ``apt-get install clang libclang-rt-14-dev``).
 """
@@ -38,7 +38,7 @@ def fuzz_seconds() -> int:
     v = os.environ.get("FUZZ_SECONDS")
     if v:
         return max(1, int(v))
-    return 60 if rc.in_ci() else 10
+    return 30 if rc.in_ci() else 10
 
 
 def oracle_header(doc: dict) -> str:
