@@ -115,7 +115,7 @@ def synthetic_result(coef_width: int = 32, kind: str = "physical", ambient_runti
     zreg = Region("disk(q=0, r=0.95)", np.array([[-0.95]]), np.array([[1.0]]), plane="z")
     d = Design(method="discrete", region=reg, z_region=zreg, P=P, L=L, F=F, rho=float(rho),
                eig=np.array([np.linalg.eigvals(F[k]) for k in range(M)]),
-               checks=(LmiCheck("lyapunov[mode=standby]", -1e-3, 1e-6, True),), continuous=None,
+               checks=(LmiCheck("lyapunov[mode=standby]", -1e-3, 1e-6, True),),
                warnings=("synthetic fixture, not a real design",), solver={"name": "none"})
     rho_hat = float(rho) * 1.001 if certified else float("inf")
     cert = Certificate(

@@ -5,7 +5,8 @@ Sign convention: the error matrix is ``A - L C`` (continuous) and
 ``Phi - L C`` (discrete); the paper writes ``A + L C``, so its ``L`` is the
 negative of ours.
 
-Continuous design (paper, kept for comparison): find ``P = P' >= I`` and
+Continuous design (paper; kept for comparison, solved only when asked for
+with the discrete method): find ``P = P' >= I`` and
 ``Y_k`` with, for every mode ``k`` and every primitive ``(L_D, M_D)`` of the
 s-region,
 
@@ -68,6 +69,7 @@ from __future__ import annotations
 import time
 import warnings as _warnings
 from dataclasses import dataclass, field
+from functools import cached_property, partial
 
 import numpy as np
 import scipy.linalg as sla
@@ -167,7 +169,14 @@ class Design:
     rho : float < 1, contraction of ``sqrt(x' P x)`` per step, any switching.
     eig : (M, n) complex discrete closed-loop eigenvalues.
     checks : tuple of LmiCheck (all passed, or the design raised).
-    continuous : ContinuousDesign or None.
+    continuous : ContinuousDesign or None (property). With method
+        "continuous" it is the design the gains came from; with "discrete"
+        it is the paper's design for comparison only, solved on first
+        access (nothing in the flow reads it, and it is two of the four
+        SDPs) and None if it fails or the model has
+        ``STRUCTURED_MIN_STATES`` states or more.
+    comparison : the ContinuousDesign, a zero-argument callable returning
+        it (solved lazily by ``continuous``), or None.
     warnings : tuple of str (region far from the plant time scale, ...).
     solver : dict with solver name, status, solve time [s].
     accuracy : Accuracy or None (only when noise levels were given).
@@ -182,14 +191,19 @@ class Design:
     rho: float
     eig: np.ndarray
     checks: tuple
-    continuous: ContinuousDesign | None
     warnings: tuple = ()
     solver: dict = field(default_factory=dict)
     accuracy: Accuracy | None = None
+    comparison: object = field(default=None, repr=False, compare=False)
 
     @property
     def passed(self) -> bool:
         return all(c.passed for c in self.checks)
+
+    @cached_property
+    def continuous(self) -> ContinuousDesign | None:
+        src = self.comparison
+        return src() if callable(src) else src
 
 
 @dataclass(frozen=True)
@@ -1019,6 +1033,16 @@ def _continuous(sampled: SampledModel, region: Region, margin, objective, solver
     return cd, sol, wall
 
 
+def _comparison(sampled: SampledModel, region: Region, margin, objective, solver,
+                solver_opts) -> ContinuousDesign | None:
+    """The continuous design next to a discrete one (``Design.continuous``):
+    None if it fails (the shipped design does not depend on it)."""
+    try:
+        return _continuous(sampled, region, margin, objective, solver, solver_opts, [])[0]
+    except DesignError:
+        return None
+
+
 def noise_covariances(n: int, process_noise, sensor_noise) -> tuple[np.ndarray, float]:
     """``(W, V)`` from the spec's noise levels: ``W = diag(process_noise^2)``
     (n, n) [K^2 per step], ``V = sensor_noise^2`` [degC^2]. Raises
@@ -1108,9 +1132,9 @@ def design(sampled: SampledModel, region: Region, method: str = "discrete",
     -------
     Design with ``L`` (M, n, 1) [1 per step], ``F`` (M, n, n), ``P`` (n, n),
     ``rho < 1``, ``eig`` (M, n) and every check passed. ``continuous`` holds
-    the continuous design (None, with a warning, if it failed and
-    ``method="discrete"``; with "h2" it uses "min_gain"). ``accuracy`` is
-    filled when the noise levels are given.
+    the continuous design (with ``method="discrete"`` a comparison solved
+    on first access, None if it fails; with "h2" it uses "min_gain").
+    ``accuracy`` is filled when the noise levels are given.
 
     Raises
     ------
@@ -1147,23 +1171,17 @@ def design(sampled: SampledModel, region: Region, method: str = "discrete",
     warns = list(region_warnings(region)) + _timescale_warnings(sampled, region) + obs_warns
     z_region = z_image(region, Ts)
 
-    cont, csol, cwall = None, None, 0.0
-    skip_cont = method == "discrete" and mdl.n_states >= STRUCTURED_MIN_STATES
-    if skip_cont:
-        warns.append(f"continuous design (comparison only) skipped for {mdl.n_states} states "
-                     f"(>= {STRUCTURED_MIN_STATES})")
-    try:
-        if skip_cont:
-            raise _Skip()
-        cont, csol, cwall = _continuous(sampled, region, margin,
-                                        "min_gain" if objective == "h2" else objective, solver,
-                                        solver_opts, warns)
-    except _Skip:
-        pass
-    except DesignError as e:
-        if method == "continuous":
-            raise
-        warns.append(f"continuous design (comparison only) failed: {e}")
+    cont, cwall = None, 0.0
+    cont_objective = "min_gain" if objective == "h2" else objective
+    if method == "continuous":
+        cont, _, cwall = _continuous(sampled, region, margin, cont_objective, solver, solver_opts,
+                                     warns)
+        comparison = cont
+    elif mdl.n_states >= STRUCTURED_MIN_STATES:
+        comparison = None
+    else:   # comparison only: solved if something asks (Design.continuous)
+        comparison = partial(_comparison, sampled, region, margin, cont_objective, solver,
+                             solver_opts)
 
     if method == "discrete":
         drifts = np.array([mdl.A[k] @ sampled.Psi[k] / Ts for k in range(M)])  # (Phi-I)/Ts
@@ -1213,7 +1231,7 @@ def design(sampled: SampledModel, region: Region, method: str = "discrete",
         acc = accuracy(sampled, L, noise[0], noise[1],
                        bound if method == "discrete" else None, h2_aggregate)
     return Design(method=method, region=region, z_region=z_region, P=P, L=L, F=F,
-                  rho=float(ver.rho), eig=ver.eig, checks=ver.checks, continuous=cont,
+                  rho=float(ver.rho), eig=ver.eig, checks=ver.checks, comparison=comparison,
                   warnings=tuple(warns),
                   solver={"name": sol.solver if method == "discrete" else solver,
                           "status": status, "solve_time_s": float(wall),
@@ -1223,9 +1241,6 @@ def design(sampled: SampledModel, region: Region, method: str = "discrete",
 
 
 # ----------------------------------------------------- structured solver
-class _Skip(Exception):
-    pass
-
 
 #: scale the state coordinates before the structured solve
 SCALE_STATES = True
