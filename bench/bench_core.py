@@ -83,7 +83,7 @@ def main() -> None:
         obs, t_build = timed(check.HostObserver, Path(tmp) / "out")
         print("## design + generate, examples/fuser.toml (4 states, 5 modes)")
         print("| stage | wall [s] |\n|---|---|")
-        for name, t in [("spec", t_spec), ("model", t_model), ("discretize", t_zoh), ("design (LMI, both)", t_design),
+        for name, t in [("spec", t_spec), ("model", t_model), ("discretize", t_zoh), ("design (LMI)", t_design),
                         ("quantize: state bounds (ellipsoid SDPs)", t_sb),
                         ("quantize: format search (incl. exact per-mode ranking)", t_q),
                         ("certify: exact check + error bounds (l1, switched ellipsoid SDPs)", t_c),

@@ -317,6 +317,17 @@ def test_continuous_design_inside_s_region(toy_design, rc_design):
         assert np.all(reg.contains(mdl_A))
 
 
+def test_continuous_comparison_is_lazy(toy):
+    """With the discrete method the comparison design is solved on first
+    access only (nothing in the flow reads it), then cached."""
+    d = design(toy, TOY_REGION)
+    assert "continuous" not in vars(d) and callable(d.comparison)
+    assert d.solver["continuous_solve_time_s"] == 0.0
+    cd = d.continuous
+    assert isinstance(cd, ContinuousDesign) and d.continuous is cd
+    assert verify_continuous(toy.model.A, toy.model.C, TOY_REGION, cd.P, cd.L, MARGIN).passed
+
+
 def test_continuous_design_lyapunov_decay(rc, rc_design):
     cd = rc_design.continuous
     C = rc.model.C
