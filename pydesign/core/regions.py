@@ -467,13 +467,29 @@ def z_image(region_s: Region, Ts: float, n_boundary: int = 256) -> Region:
     cth, sth = np.cos(th), np.sin(th)
     tol = 1e-9
 
+    first = np.zeros(n_boundary, dtype=bool)
+    first[::16] = True
+
+    def outside(q, a, b, cols) -> np.ndarray:
+        """(K, len(cols)) bool: samples ``cols`` of each ellipse not inside."""
+        z = q[:, None] + a[:, None] * cth[cols] + 1j * b[:, None] * sth[cols]
+        with np.errstate(all="ignore"):
+            return ~(reg.value(np.log(z) / Ts) < -tol)
+
     def fits(q, a, b) -> np.ndarray:
         """(K,) bool: ellipses ``(q_i, a_i, b_i)`` whose samples map inside
-        (one vectorised evaluation for all K; elementwise the same numbers
-        as one at a time)."""
-        z = q[:, None] + a[:, None] * cth + 1j * b[:, None] * sth
-        with np.errstate(all="ignore"):
-            ok = np.all(reg.value(np.log(z) / Ts) < -tol, axis=1)
+        (vectorised over all K; elementwise the same numbers as one at a
+        time). The complex log dominates, so a few samples go first (every
+        16th, plus those where an ellipse of the previous call left the
+        image: the bisected ellipses leave it at similar angles) and the
+        others are mapped only for the ellipses still inside; the answer is
+        the same (all samples inside)."""
+        ok = ~np.any(outside(q, a, b, first), axis=1)
+        if np.any(ok):
+            rest = ~first
+            bad = outside(q[ok], a[ok], b[ok], rest)
+            ok[ok] = ~np.any(bad, axis=1)
+            first[np.flatnonzero(rest)[np.any(bad, axis=0)]] = True
         return ok & (q - a > 0)
 
     def widest(zR: np.ndarray, zL: np.ndarray) -> np.ndarray:
