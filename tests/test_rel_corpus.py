@@ -1,5 +1,6 @@
-"""Reliability (issue 6): a corpus of 200 random models (``tests/corpus.py``,
-fixed seed) through ``pydesign generate``. Every model either emits a
+"""Reliability (issue 6): a corpus of random models (``tests/corpus.py``,
+fixed seed; the first 100 here, all 200 in ``bench/bench_reliability.py``)
+through ``pydesign generate``. Every model either emits a
 certified folder that compiles with the strict -Werror flags and passes
 ``check.check`` (bit-exact vs the integer model on 2000 random steps), or
 stops with exit code 2 and one line ``pydesign: error: ...`` having
@@ -16,8 +17,8 @@ import pytest
 
 import corpus
 
-N_CASES = 200
-CHUNK = 10
+N_CASES = 100     # the suite's share of the corpus (the bench runs 200)
+CHUNK = 5
 SEED = 20240606
 
 
