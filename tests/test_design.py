@@ -562,11 +562,11 @@ def test_structured_solver_chain_n10_verified():
     assert "phase I" in d.solver["status"]
 
 
-def test_structured_hessian_matches_finite_differences():
+def _random_structured_problem(rng, n: int = 3, N: int = 7):
+    """A random ``sdp.Problem`` with two N x N LMIs in two symmetric groups
+    (P, R: n x n) and two vector groups (Y: n, m: 1), strictly feasible at 0."""
     from pydesign.core import sdp
 
-    rng = np.random.default_rng(0)
-    n, N = 3, 7
     pr = sdp.Problem()
     pr.sym_group("P", n); pr.sym_group("R", n); pr.vec_group("Y", n); pr.vec_group("m", 1)
 
@@ -581,6 +581,15 @@ def test_structured_hessian_matches_finite_differences():
     pr.add(sdp.Lmi(N, 50 * np.eye(N), sym={"P": terms(2), "R": terms(1)},
                    vec={"Y": (U, V), "m": (U2, V2)}))
     pr.add(sdp.Lmi(N, 50 * np.eye(N), sym={"R": terms(1), "P": terms(1)}, vec={"m": (U2, V2)}))
+    return pr
+
+
+def test_structured_hessian_matches_finite_differences():
+    from pydesign.core import sdp
+
+    rng = np.random.default_rng(0)
+    n, N = 3, 7
+    pr = _random_structured_problem(rng, n, N)
     x, c, eps = 0.1 * rng.standard_normal(pr.nx), np.zeros(pr.nx), 1e-6
     _, g, H = pr._newton(x, c, 1.0)
     E = np.eye(pr.nx)
@@ -599,20 +608,7 @@ def test_structured_schur_matrix_primal_dual():
 
     rng = np.random.default_rng(1)
     n, N = 3, 7
-    pr = sdp.Problem()
-    pr.sym_group("P", n); pr.sym_group("R", n); pr.vec_group("Y", n); pr.vec_group("m", 1)
-
-    def terms(k):
-        out = []
-        for _ in range(k):
-            G, H = rng.standard_normal((N, n)), rng.standard_normal((N, n))
-            out += [(G, H), (H, G)]
-        return out
-    U, V = rng.standard_normal((n, N, 2)), rng.standard_normal((n, N, 2))
-    U2, V2 = rng.standard_normal((1, N, 3)), rng.standard_normal((1, N, 3))
-    pr.add(sdp.Lmi(N, 50 * np.eye(N), sym={"P": terms(2), "R": terms(1)},
-                   vec={"Y": (U, V), "m": (U2, V2)}))
-    pr.add(sdp.Lmi(N, 50 * np.eye(N), sym={"R": terms(1), "P": terms(1)}, vec={"m": (U2, V2)}))
+    pr = _random_structured_problem(rng, n, N)
     A = [[pr.evaluate(l, e) - l.C0 for e in np.eye(pr.nx)] for l in pr.lmis]
 
     def spd():
