@@ -16,12 +16,16 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(BIN)/pydesign demo
 
+# Three workers on two cores: many tests wait on compilers, the emulator or
+# subprocesses, so a third worker keeps both cores busy (155 % CPU with -n 2);
+# worksteal rebalances the long corpus / fuzz / wheel tests; --durations
+# prints the slowest tests so a slow new test is seen in the CI log.
 test: $(STAMP)
-	$(BIN)/python -m pytest -q -n 2 --dist worksteal
+	$(BIN)/python -m pytest -q -n 3 --dist worksteal --durations=25
 
 # The quick loop: everything but the slow tier (tests/conftest.py).
 test-quick: $(STAMP)
-	$(BIN)/python -m pytest -q -n 2 --dist worksteal -m "not slow"
+	$(BIN)/python -m pytest -q -n 3 --dist worksteal -m "not slow"
 
 bench: $(STAMP)
 	$(BIN)/python bench/bench_core.py
