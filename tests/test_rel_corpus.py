@@ -1,5 +1,5 @@
 """Reliability (issue 6): a corpus of random models (``tests/corpus.py``,
-fixed seed; the first 100 here, all 200 in ``bench/bench_reliability.py``)
+fixed seed; the first 60 here, all 200 in ``bench/bench_reliability.py``)
 through ``pydesign generate``. Every model either emits a
 certified folder that compiles with the strict -Werror flags and passes
 ``check.check`` (bit-exact vs the integer model on 2000 random steps), or
@@ -17,8 +17,8 @@ import pytest
 
 import corpus
 
-N_CASES = 100     # the suite's share of the corpus (the bench runs 200)
-CHUNK = 5
+N_CASES = 60      # the suite's share of the corpus (the bench runs 200; --quick also 60)
+CHUNK = 3
 SEED = 20240606
 
 
