@@ -352,7 +352,38 @@ def _lazy(module: str, func: str):
     return call
 
 
+class _SigintSeen:
+    """SIGINT handler that remembers it fired: a Ctrl-C that lands inside an
+    extension module's import surfaces as ``ImportError`` (e.g. "initialization
+    failed"), not as KeyboardInterrupt, and must still be reported as an
+    interruption."""
+
+    def __init__(self):
+        self.fired = False
+
+    def __call__(self, signum, frame):
+        self.fired = True
+        raise KeyboardInterrupt
+
+
+def _interrupted(e: BaseException, seen: _SigintSeen) -> bool:
+    while e is not None:
+        if isinstance(e, KeyboardInterrupt):
+            return True
+        e = e.__cause__ or e.__context__
+    return seen.fired
+
+
 def main(argv=None) -> int:
+    import signal
+    import threading
+
+    seen = _SigintSeen()
+    # only the default handler is replaced (an embedding program keeps its own)
+    own = (threading.current_thread() is threading.main_thread()
+           and signal.getsignal(signal.SIGINT) is signal.default_int_handler)
+    if own:
+        signal.signal(signal.SIGINT, seen)
     try:
         args = make_parser().parse_args(argv)
         return args.fn(args)
@@ -363,11 +394,17 @@ def main(argv=None) -> int:
         print("pydesign: interrupted; no partial output written", file=sys.stderr)
         return 130
     except Exception as e:  # a bug of ours: one line unless debugging
+        if _interrupted(e, seen):
+            print("pydesign: interrupted; no partial output written", file=sys.stderr)
+            return 130
         if os.environ.get("PYDESIGN_DEBUG"):
             raise
         print(f"pydesign: internal error: {type(e).__name__}: {e} (set PYDESIGN_DEBUG=1 for details)",
               file=sys.stderr)
         return 1
+    finally:
+        if own:
+            signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 if __name__ == "__main__":

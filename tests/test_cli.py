@@ -237,3 +237,24 @@ def test_polytope_bound_is_announced(tmp_path):
     r = run("generate", cfg, "--out", tmp_path / "out")
     assert_one_line_error(r, "infeasible")
     assert 'state_bound = "polytope": proving the switched state bounds takes minutes' in r.stdout
+
+
+def test_ctrl_c_inside_an_import_is_reported_as_an_interruption():
+    """A SIGINT that lands in an extension module's initialisation surfaces
+    as ImportError ("initialization failed"); the CLI reports it as an
+    interruption (exit 130), not as an internal error."""
+    from pydesign import cli
+
+    seen = cli._SigintSeen()
+    try:
+        try:
+            raise KeyboardInterrupt
+        except KeyboardInterrupt:
+            raise ImportError("initialization failed")
+    except ImportError as e:
+        chained = e
+    assert cli._interrupted(chained, seen)
+    assert not cli._interrupted(ImportError("initialization failed"), seen)
+    with pytest.raises(KeyboardInterrupt):
+        seen(2, None)
+    assert seen.fired and cli._interrupted(ImportError("initialization failed"), seen)
