@@ -85,7 +85,7 @@ def simulate(result, log, backend: str) -> tuple:
 def _check_modes(result, log):
     from .studies import replay
 
-    replay.check_log(result, log)
+    replay.check_log(result.model, log)
 
 
 def cmd_simulate(args) -> int:
@@ -94,10 +94,11 @@ def cmd_simulate(args) -> int:
     from .studies import data, replay
 
     # the log is checked against the model before the (seconds-long) certified build
-    mdl = model.build(spec.load(args.config)[0])
+    sp, spec_hash = spec.load(args.config)
+    mdl = model.build(sp)
     log = data.load_log(args.data, [s.name for s in mdl.inputs], mdl.ambient_value)
     replay.check_log(mdl, log)
-    result = pipeline.build(args.config)
+    result = pipeline.run(sp, spec_hash, Path(args.config).name)
     rep = replay.run(result, log, args.backend)
     with atomic.atomic_file(args.out) as tmp:
         data.write_csv(tmp, replay.columns(result, rep))

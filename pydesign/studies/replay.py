@@ -50,12 +50,10 @@ class Replay:
         return None if t is None else float(np.sqrt(np.mean((self.estimate - t) ** 2)))
 
 
-def check_log(result, log: data.Log) -> None:
-    """Refuse a log the design does not cover: unknown mode ids, samples
-    outside the declared ranges (counted per signal, first line named).
-    ``result`` is a :class:`~pydesign.core.pipeline.PipelineResult` or just
-    its :class:`~pydesign.core.model.SwitchedModel` (so a bad log is refused
-    before the design is built).
+def check_log(mdl, log: data.Log) -> None:
+    """Refuse a log the model ``mdl`` (:class:`~pydesign.core.model.SwitchedModel`,
+    available before the design is built) does not cover: unknown mode ids,
+    samples outside the declared ranges (counted per signal, first line named).
 
     Raises
     ------
@@ -63,7 +61,6 @@ def check_log(result, log: data.Log) -> None:
         One line naming the signal, the count, the first offending line and
         the design-file key to widen.
     """
-    mdl = getattr(result, "model", result)
     bad = np.unique(log.mode[log.mode >= mdl.n_modes])
     if bad.size:
         raise DesignError(f"{log.name}: mode ids {bad.tolist()} not in the model "
@@ -107,7 +104,7 @@ def run(result, log: data.Log, backend: str = "fixed") -> Replay:
     """
     if backend not in BACKENDS:
         raise DesignError(f"backend {backend!r}: expected one of {', '.join(BACKENDS)}")
-    check_log(result, log)
+    check_log(result.model, log)
     est, info = estimate(result, log, backend)
     return Replay(log=log, backend=backend, estimate=est, sat_count=info.get("sat_count"))
 
