@@ -29,7 +29,7 @@ import numpy as np
 from ..atomic import atomic_dir
 from ..errors import DesignError
 from ..core.fixedpoint import (INT32_MAX, INT32_MIN, INT64_MAX, acc_bound, form_a_bound, int_range,
-                                operand_max, row_init_a, row_init_b, to_fixed)
+                                operand_max, row_init_a, row_init_b)
 from ..core.reference import run_fixed
 from ..resources import runtime_dir, templates_dir
 from . import adc, artifact

@@ -282,7 +282,6 @@ def _greedy_sweep(A, B, BT, C, z, wc, half) -> np.ndarray:
     depend on ``z`` (``B_k' c``, its support over the box, the bang-bang
     input's ``B_k w``) is evaluated for all steps at once with the same
     per-step products (same values); only ``A z`` stays sequential."""
-    N = len(C) - 1
     GC = BT[None] @ C[1:, None, :, None]                      # (N, M, d, 1): B_k' c_t
     GC = GC[..., 0]
     gw, ga = GC @ wc, np.abs(GC) @ half                          # (N, M) each, added in the same order

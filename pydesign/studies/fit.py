@@ -39,7 +39,6 @@ Outputs: ``DIR/model.toml`` (an ordinary design file), ``DIR/<prefix>/``
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import json
 import math
 import sys
@@ -58,7 +57,6 @@ from . import toml_writer as _toml_writer
 from ..core import design as _design
 from ..core import discretize as _discretize
 from ..core import model as _model
-from ..core import pipeline as _pipeline
 from ..core import quantize as _quantize
 from ..core import regions as _regions
 from ..core import spec as _spec
