@@ -258,3 +258,46 @@ def test_surface_layer_template_and_region_scale():
         "heaters": [{"name": "lamp", "node": "surface", "gain": 0.85, "max": 750.0}]},
         modes=[{"name": m.name} for m in template.modes]), T)
     assert list(t2.thermal.nodes)[:2] == ["surface_", "surface"]
+
+
+def test_fold_fit_keeps_a_refused_fit_as_it_stands():
+    """A fold too short for the strict fit: ``keep_refused`` returns the refused
+    solution (parameters as fitted, pruning kept) instead of solving it again;
+    without it the same fit raises."""
+    from pydesign.resources import example
+    from pydesign.studies import fit
+
+    template, _ = _spec.load(example(fit.DEFAULT_TEMPLATE))
+    lg = fit.load_training([TRAIN[0]], template)[0]
+    short = fit._slice(lg, 0, 3000, "[300 s]")         # warm-up + standby + a little rotation
+    with pytest.raises(DesignError, match="cannot identify") as ei:
+        fit.fit_network(template, [short], 2, "loss0", strict=True)
+    prob, x = ei.value.fit[:2]
+    ir = fit.fit_network(template, [short], 2, "loss0", strict=True, keep_refused=True)
+    want = dict(zip(prob.net.names, prob.phys(x)))
+    assert ir.params == pytest.approx(want, rel=1e-12)
+    assert max(ir.rel_std.values()) > fit._identify.REL_STD_MAX   # what strict refused
+    _model.build(ir.spec)                                         # a usable fold model
+
+
+def test_observer_settings_ranked_on_the_final_model_too():
+    """Within the winning structure, a setting that validated best on the fold
+    models but is poor with the final model (on the training logs) loses to
+    one good on both; no training figure sorts last; near-ties prefer no
+    disturbance."""
+    from pydesign.studies import fit
+
+    reg = fit.region_from(0.05, 2.0)
+
+    def cand(val, train, dist=False):
+        return fit.Candidate(4, "template", dist, reg, "min_gain", score=val, train_score=train,
+                             layer=True)
+
+    a, b, c = cand(1.00, 1.50), cand(1.10, 1.05), cand(0.90, float("nan"))
+    d = cand(1.099, 1.04, dist=True)                 # within PARSIMONY of b's 1.10: b (simpler) first
+    group = [a, b, c, d]
+    assert sorted(group, key=fit.robust_cost(group)) == [b, d, a, c]
+    e = cand(1.2, 1.0, dist=True)                    # clearly better than the rest: wins despite dist
+    e.score, e.train_score = 0.95, 0.96
+    group.append(e)
+    assert sorted(group, key=fit.robust_cost(group))[0] is e

@@ -28,9 +28,13 @@ never by a constant tuned on one machine:
 5. **Observer**: for the best structure, the disturbance (offset-free
    heat-flux state on node 0), the full region grid and the objectives are
    validated the same way.
-6. **Winner**: the best validated candidate is refitted on all logs and must
-   pass the whole pipeline (observable, certified, fits the words, every
-   node connected); otherwise the next one is tried. ``fit`` never writes a
+6. **Winner**: the structure of the best validated candidate is refitted
+   on all logs (its final model; refused or a node disconnected: the next
+   structure). Its observer settings are then ranked by the worse of their
+   validation RMS and the final model's float observer on the training logs
+   (:func:`robust_cost`: settings chosen on the fold models need not suit
+   the refitted model), and the first that passes the whole pipeline
+   (observable, certified, fits the words) wins. ``fit`` never writes a
    model that ``generate`` refuses.
 
 Outputs: ``DIR/model.toml`` (an ordinary design file), ``DIR/<prefix>/``
@@ -168,6 +172,7 @@ class Candidate:
     per_fold: list = field(default_factory=list)
     note: str = ""
     layer: bool = False         # a surface layer node ahead of the template's node 0 (layer_template)
+    train_score: float = math.nan   # the final model's float observer on the training logs [K]
 
     def label(self) -> str:
         r = self.region
@@ -284,20 +289,30 @@ def _override_template(template, overrides: str, shared: Sequence[str] = ()):
 
 
 def fit_network(template, logs, N: int, overrides: str, strict: bool, ftol: float = FOLD_FTOL,
-                shared: Sequence[str] = ()):
+                shared: Sequence[str] = (), keep_refused: bool = False):
     """``identify`` with the sensor fixed. ``strict``: refuse parameters the
     logs cannot pin down (the final fit); else keep every parameter (folds;
     overrides of modes the fold does not visit stay at their start).
-    ``shared``: modes without own thermal parameters (:func:`sparse_modes`)."""
+    ``shared``: modes without own thermal parameters (:func:`sparse_modes`).
+    ``keep_refused`` (with ``strict``, for folds): a fit refused for an
+    unidentifiable parameter is returned as it stands instead of raising
+    (the pruning done so far kept; saves solving it again unpruned)."""
     template = _override_template(template, overrides, shared)
     net, idx = _identify._make_net(template, N, None, logs)
     seen = {template.modes[k].name for k in np.unique(np.concatenate([lg.mode for lg in logs]))}
     modes = {m.name for m in template.modes}
     free = [net.names[i] for i in idx if net.names[i] != "T"
             and not (net.names[i].split(".")[0] in modes and net.names[i].split(".")[0] not in seen)]
-    return _identify.identify(logs, template, nodes=N, free=free, fix=[],
-                              rel_std_max=_identify.REL_STD_MAX if strict else math.inf,
-                              prune=strict, ftol=ftol)
+    try:
+        return _identify.identify(logs, template, nodes=N, free=free, fix=[],
+                                  rel_std_max=_identify.REL_STD_MAX if strict else math.inf,
+                                  prune=strict, ftol=ftol)
+    except DesignError as e:
+        if not (keep_refused and getattr(e, "fit", None)):
+            raise
+        # the refused fit as it stands (parameters pruned so far at 0, the rest as
+        # fitted): what a fold keeps, without solving the same problem again
+        return _identify._result(template, *e.fit, N)
 
 
 def connected(spec) -> bool:
@@ -320,6 +335,28 @@ def connected(spec) -> bool:
         if len(seen) != len(th.nodes):
             return False
     return True
+
+
+def robust_cost(group: Sequence[Candidate]) -> Callable:
+    """Sort key for the observer settings of one structure once its final
+    model (fitted on all logs) exists: the worse of the validation RMS (fold
+    models, held-out blocks) and the final model's RMS on the training logs
+    (``train_score``). A setting validated on the fold models can transfer
+    badly to the final model (a poorly identified node moves between fits),
+    and one that is poor on the logs its model was fitted to will not be
+    better on new ones; neither figure alone decides. A simpler setting (no
+    disturbance) within ``PARSIMONY`` of the best wins; candidates without a
+    ``train_score`` sort last."""
+    def robust(c):
+        return max(c.score, c.train_score) if math.isfinite(c.train_score) else math.inf
+
+    best = min((robust(c) for c in group), default=math.inf)
+
+    def key(c):
+        r = robust(c)
+        near = math.isfinite(r) and r <= best * (1 + PARSIMONY)
+        return (0 if near else 1, c.disturbance if near else False, r)
+    return key
 
 
 def noise_levels(ir, logs, T: float, g: float, Ts: float) -> dict:
@@ -530,10 +567,12 @@ def fit(train_paths: Sequence[str | Path], config: str | Path | None = None,
         ok = True
         for f, (tr, ho) in enumerate(fls):
             say(f"structure {what}: network fit on fold {f + 1}/{len(fls)}")
-            # as the final fit (unidentifiable parameters pruned or refused);
-            # a fold too short for that keeps every parameter instead
+            # as the final fit (unidentifiable parameters pruned); a fold too
+            # short for that keeps the refused fit as it stands, or (a fit that
+            # could not start) every parameter
             try:
-                fold_models[st + (f,)] = fit_network(tn, corr(tr), N, ov, strict=True, shared=shared)
+                fold_models[st + (f,)] = fit_network(tn, corr(tr), N, ov, strict=True, shared=shared,
+                                                     keep_refused=True)
             except DesignError:
                 try:
                     fold_models[st + (f,)] = fit_network(tn, corr(tr), N, ov, strict=False,
@@ -617,45 +656,65 @@ def fit(train_paths: Sequence[str | Path], config: str | Path | None = None,
         return (0 if near else 1, (c.nodes, c.disturbance, c.overrides != "loss0") if near else (),
                 c.score)
 
-    full_models = {}
     winner = result = text = ident = None
-    for c in sorted(ok, key=cost):
-        st = c.struct
-        if st not in full_models:
-            say(f"final network fit on all logs: N = {c.nodes}"
-                f"{' (surface layer)' if c.layer else ''}, overrides {c.overrides}")
-            try:
-                full_models[st] = fit_network(tmpl_of[c.layer], corr(train), c.nodes, c.overrides,
-                                              strict=True, ftol=1e-8, shared=shared)
-            except DesignError as e:
-                full_models[st] = e
-        ir = full_models[st]
-        if isinstance(ir, DesignError):
-            c.note = f"final fit refused: {str(ir)[:160]}"
+    structs_tried = []
+    for c0 in sorted(ok, key=cost):
+        st = c0.struct
+        if st in structs_tried:
+            continue
+        structs_tried.append(st)
+        group = [c for c in ok if c.struct == st]
+        say(f"final network fit on all logs: N = {c0.nodes}"
+            f"{' (surface layer)' if c0.layer else ''}, overrides {c0.overrides}")
+        try:
+            ir = fit_network(tmpl_of[c0.layer], corr(train), c0.nodes, c0.overrides, strict=True,
+                             ftol=1e-8, shared=shared)
+        except DesignError as e:
+            for c in group:
+                c.note = f"final fit refused: {str(e)[:160]}"
             continue
         if not connected(ir.spec):
-            c.note = "final fit disconnects a node (a conductance pruned to 0)"
+            for c in group:
+                c.note = "final fit disconnects a node (a conductance pruned to 0)"
             continue
-        say(f"pipeline for {c.label()}")
-        try:
-            lv = noise_levels(ir, corr(train), T, g, Ts) if c.objective == "h2" else None
-            sp = observer_spec(tmpl_of[c.layer], ir, T, g, c.disturbance, c.region, c.objective,
-                               lv, c.noise_scale)
-            txt = model_toml(sp, template, c, ir, sensor, train, fold_kind)
-            res = _paper.run_design_text(txt, "model.toml")
-        except DesignError as e:
-            c.note = f"pipeline refused: {str(e)[:160]}"
-            continue
-        if not res.certificate.certified:
-            c.note = "not certified"
-            continue
-        winner, result, text, ident = c, res, txt, ir
-        break
+        # the observer settings of this structure, on the final model: its float
+        # observer on the training logs (after start-up) -- settings validated on
+        # the fold models need not suit the model refitted on all logs
+        lv = noise_levels(ir, corr(train), T, g, Ts)
+        say(f"observer settings on the final model: {len(group)} candidates on the training logs")
+        for c in group:
+            try:
+                F, G, e = float_observer(observer_spec(tmpl_of[c.layer], ir, T, g, c.disturbance,
+                                                       c.region, c.objective, lv, c.noise_scale))
+                c.train_score = _val_rms([(lg.t, lg.mode, run_observer(F, G, e, lg), lg.theta_true)
+                                          for lg in train])
+            except DesignError as err:
+                c.note = f"final model: {str(err)[:160]}"
+        for c in sorted(group, key=robust_cost(group)):
+            if not math.isfinite(c.train_score):
+                continue
+            say(f"pipeline for {c.label()}")
+            try:
+                sp = observer_spec(tmpl_of[c.layer], ir, T, g, c.disturbance, c.region, c.objective,
+                                   lv if c.objective == "h2" else None, c.noise_scale)
+                txt = model_toml(sp, template, c, ir, sensor, train, fold_kind)
+                res = _paper.run_design_text(txt, "model.toml")
+            except DesignError as e:
+                c.note = f"pipeline refused: {str(e)[:160]}"
+                continue
+            if not res.certificate.certified:
+                c.note = "not certified"
+                continue
+            winner, result, text, ident = c, res, txt, ir
+            break
+        if winner is not None:
+            break
     timings["final_s"] = time.perf_counter() - t0
     if winner is None:
         raise DesignError("fit: no validated candidate passes the full pipeline ("
                           + "; ".join(sorted({c.note for c in ok if c.note}))[:300] + ")")
-    say(f"winner: {winner.label()}, validation RMS {winner.score:.3f} K")
+    say(f"winner: {winner.label()}, validation RMS {winner.score:.3f} K, final model on the "
+        f"training logs {winner.train_score:.3f} K")
 
     # validation traces of the winner (fold models), training score of the final model
     val_runs, traces = [], {}
@@ -756,9 +815,12 @@ def report_html(fr: FitResult) -> str:
              f"first 60 s of each held-out log, pooled).")
     rep.heading("Winner")
     rep.text(f"{c.label()}: validation RMS {c.score:.3f} K (raw sensor: "
-             f"{raw['after_startup']['rms']:.3f} K on the same held-out blocks). Why: lowest validation RMS among the "
-             f"candidates that pass the whole pipeline (a simpler candidate within "
-             f"{PARSIMONY:.0%} of the best is preferred).", cls="good")
+             f"{raw['after_startup']['rms']:.3f} K on the same held-out blocks); the final model's observer "
+             f"on the training logs {c.train_score:.3f} K. Why: the structure with the lowest "
+             f"validation RMS (a simpler one within {PARSIMONY:.0%} of the best is preferred) "
+             f"whose final fit passes; then, among its observer settings, the lowest of the worse "
+             f"of validation RMS and final-model training RMS that passes the whole pipeline.",
+             cls="good")
     d, cert = fr.result.design, fr.result.certificate
     rep.text(f"Observer {fr.result.prefix}: states {', '.join(fr.result.model.state_names)}; "
              f"rho = {d.rho:.6f} per step; certificate "
@@ -810,9 +872,11 @@ def report_html(fr: FitResult) -> str:
         rep.figure(fig, f"held-out {name}: estimate of the fold's observer vs thermocouple")
         plt.close(fig)
     rep.heading("Every candidate tried")
-    rep.table(["candidate", "validation RMS [K]", "per fold", "note"],
+    rep.table(["candidate", "validation RMS [K]", "per fold", "final model, training logs [K]",
+               "note"],
               [[x.label(), "-" if not math.isfinite(x.score) else f"{x.score:.3f}",
-                ", ".join(f"{v:.3f}" for v in x.per_fold), x.note]
+                ", ".join(f"{v:.3f}" for v in x.per_fold),
+                "-" if not math.isfinite(x.train_score) else f"{x.train_score:.3f}", x.note]
                for x in sorted(fr.candidates, key=lambda x: (not math.isfinite(x.score), x.score))])
     for n in fr.notes:
         rep.text(n)
