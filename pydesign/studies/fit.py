@@ -568,11 +568,14 @@ def fit(train_paths: Sequence[str | Path], config: str | Path | None = None,
         for f, (tr, ho) in enumerate(fls):
             say(f"structure {what}: network fit on fold {f + 1}/{len(fls)}")
             # as the final fit (unidentifiable parameters pruned); a fold too
-            # short for that keeps the refused fit as it stands, or (a fit that
-            # could not start) every parameter
+            # short for that keeps the refused fit as it stands -- unless its
+            # pruning disconnects a node (a floating node is undetectable: no
+            # observer) or it could not start: then every parameter is kept
             try:
-                fold_models[st + (f,)] = fit_network(tn, corr(tr), N, ov, strict=True, shared=shared,
-                                                     keep_refused=True)
+                m = fit_network(tn, corr(tr), N, ov, strict=True, shared=shared, keep_refused=True)
+                if not connected(m.spec):
+                    raise DesignError("pruning disconnects a node")
+                fold_models[st + (f,)] = m
             except DesignError:
                 try:
                     fold_models[st + (f,)] = fit_network(tn, corr(tr), N, ov, strict=False,
@@ -682,7 +685,8 @@ def fit(train_paths: Sequence[str | Path], config: str | Path | None = None,
         # the fold models need not suit the model refitted on all logs
         lv = noise_levels(ir, corr(train), T, g, Ts)
         say(f"observer settings on the final model: {len(group)} candidates on the training logs")
-        for c in group:
+
+        def on_final(c):
             try:
                 F, G, e = float_observer(observer_spec(tmpl_of[c.layer], ir, T, g, c.disturbance,
                                                        c.region, c.objective, lv, c.noise_scale))
@@ -690,6 +694,22 @@ def fit(train_paths: Sequence[str | Path], config: str | Path | None = None,
                                           for lg in train])
             except DesignError as err:
                 c.note = f"final model: {str(err)[:160]}"
+
+        for c in group:
+            on_final(c)
+        # the objectives on the region that ranks first now, if step 5 did not try them there
+        top = min(group, key=robust_cost(group))
+        if math.isfinite(top.train_score):
+            for obj in grid.get("objectives", OBJECTIVES):
+                for sc in (grid.get("noise_scales", NOISE_SCALES) if obj == "h2" else (1.0,)):
+                    c = Candidate(top.nodes, top.overrides, top.disturbance, top.region, obj, sc,
+                                  layer=top.layer)
+                    if c.key() not in done:
+                        done.add(c.key())
+                        cands.append(validate(c))
+                        if math.isfinite(c.score):
+                            on_final(c)
+                            group.append(c)
         for c in sorted(group, key=robust_cost(group)):
             if not math.isfinite(c.train_score):
                 continue
