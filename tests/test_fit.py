@@ -284,7 +284,7 @@ def test_observer_settings_ranked_on_the_final_model_too():
     """Within the winning structure, a setting that validated best on the fold
     models but is poor with the final model (on the training logs) loses to
     one good on both; no training figure sorts last; near-ties prefer no
-    disturbance."""
+    disturbance, then the lower mean of both figures."""
     from pydesign.studies import fit
 
     reg = fit.region_from(0.05, 2.0)
@@ -297,6 +297,8 @@ def test_observer_settings_ranked_on_the_final_model_too():
     d = cand(1.099, 1.04, dist=True)                 # within PARSIMONY of b's 1.10: b (simpler) first
     group = [a, b, c, d]
     assert sorted(group, key=fit.robust_cost(group)) == [b, d, a, c]
+    f = cand(1.00, 1.10)                             # ties b on the worse figure, better on the other
+    assert sorted([b, f], key=fit.robust_cost([b, f])) == [f, b]
     e = cand(1.2, 1.0, dist=True)                    # clearly better than the rest: wins despite dist
     e.score, e.train_score = 0.95, 0.96
     group.append(e)

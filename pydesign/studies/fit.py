@@ -344,9 +344,10 @@ def robust_cost(group: Sequence[Candidate]) -> Callable:
     (``train_score``). A setting validated on the fold models can transfer
     badly to the final model (a poorly identified node moves between fits),
     and one that is poor on the logs its model was fitted to will not be
-    better on new ones; neither figure alone decides. A simpler setting (no
-    disturbance) within ``PARSIMONY`` of the best wins; candidates without a
-    ``train_score`` sort last."""
+    better on new ones; neither figure alone decides. Within ``PARSIMONY`` of
+    the best, a simpler setting (no disturbance) wins, then the lower mean of
+    the two figures (a setting as good on one and better on the other);
+    candidates without a ``train_score`` sort last."""
     def robust(c):
         return max(c.score, c.train_score) if math.isfinite(c.train_score) else math.inf
 
@@ -355,7 +356,8 @@ def robust_cost(group: Sequence[Candidate]) -> Callable:
     def key(c):
         r = robust(c)
         near = math.isfinite(r) and r <= best * (1 + PARSIMONY)
-        return (0 if near else 1, c.disturbance if near else False, r)
+        return (0 if near else 1, c.disturbance if near else False,
+                (c.score + c.train_score) / 2 if near else r)
     return key
 
 
