@@ -7,9 +7,12 @@ Each case runs in its own subprocess (peak RSS from ``resource.getrusage``
 of that process alone): a seeded random thermal RC chain (``rc_chain`` of
 bench_solvers.py, n = N + 1 states, M modes) with the plant-scaled ellipse
 of ``plant_region``, through ``pydesign.core.design.design`` -- the shipped
-path: structured barrier solver from 9 states, cvxpy + CLARABEL below --
-and its independent verification (the design raises unless every check
-passes). ``--generate`` adds the whole ``pydesign generate`` (design,
+path: the structured primal-dual solver (``sdp.Problem.solve_pd``) for all
+three objectives from 9 states, cvxpy + CLARABEL below -- and its
+independent verification (the design raises unless every check passes;
+a min_gain / h2 solution that fails it falls back to the feasibility one,
+which the status column then shows). ``h2``: process noise 0.01 K per step
+on every state, sensor noise 0.1 degC. ``--generate`` adds the whole ``pydesign generate`` (design,
 quantize, certify, emit) of thermal design files written here: a chain of
 39 nodes + sensor heated and sensed at one end (8 modes; the region's slow
 end at 1.3x and at 0.9x the slowest plant pole) and a 16-mode network.
@@ -46,8 +49,11 @@ t0 = time.perf_counter(); c0 = time.process_time()
 out = dict(n=n, M=M, objective=obj)
 try:
     d = design(sd, reg, objective=obj, **kw)
+    fb = [w for w in d.warnings if "used the feasibility solution" in w or "not the" in w
+          or "not accuracy" in w]
     out.update(wall=time.perf_counter() - t0, solver_s=d.solver["solve_time_s"],
-               verified=bool(d.passed), status=d.solver["status"][:200], rho=d.rho)
+               verified=bool(d.passed), rho=d.rho,
+               status=("FALLBACK: " if fb else "") + d.solver["status"][:200])
 except DesignError as e:
     out.update(wall=time.perf_counter() - t0, solver_s=float("nan"), verified=False,
                status=str(e)[:90])
@@ -146,7 +152,7 @@ def run_generate(nodes, modes, timeout, slow=1.3):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cases", default="10x8,20x8,40x8", help="n x M list")
-    ap.add_argument("--objectives", default="feasibility,min_gain")
+    ap.add_argument("--objectives", default="feasibility,min_gain,h2")
     ap.add_argument("--generate", action="store_true", help="also the whole generate")
     ap.add_argument("--timeout", type=float, default=600.0)
     a = ap.parse_args(argv)
@@ -169,6 +175,7 @@ def main(argv=None):
             r = run_generate(nodes, modes, a.timeout, slow)
             print(f"  {nodes + 1} states, {modes} modes, region from {slow} x slowest: {r}",
                   flush=True)
+    print("load:", subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip())
 
 
 if __name__ == "__main__":

@@ -747,3 +747,73 @@ def test_balanced_verification_is_an_exact_congruence():
     assert d.passed
     ver = verify_discrete(sd, d.z_region, d.P * 1e-3, d.L, MARGIN)   # P >= I violated
     assert not ver.passed and any(c.name == "P>=I" and not c.passed for c in ver.checks)
+
+
+def _structured_case(seed: int, N: int, M: int):
+    """Delta-plane data of a random chain with the plant-scaled ellipse."""
+    from pydesign.core.regions import z_image
+
+    sd = discretize(rc_chain(seed=seed, N=N, M=M))
+    mdl = sd.model
+    ev = np.concatenate([np.linalg.eigvals(a) for a in mdl.A])
+    lo, hi = 1.2 * np.max(-ev.real), 1.3 * np.min(-ev.real)
+    reg = ellipse(0.5 * (lo + hi), 0.5 * (lo - hi), 0.5 * (lo - hi))
+    zr = z_image(reg, mdl.Ts)
+    drifts = np.array([mdl.A[k] @ sd.Psi[k] / mdl.Ts for k in range(M)])
+    return sd, zr, zr.delta(mdl.Ts), drifts
+
+
+def test_structured_min_gain_matches_clarabel():
+    """The structured primal-dual min_gain optimum agrees with cvxpy +
+    CLARABEL on the same problem (``P >= I`` in the solver's scaled state
+    coordinates: CLARABEL gets the scaled drifts); both verify."""
+    dm = _design_mod
+    sd, zr, wreg, drifts = _structured_case(3, 5, 2)
+    C = sd.model.C
+    Sd = dm._obs_scaling(drifts, C)
+
+    def value(P, L):    # max_k L'PL with P >= I in the scaled coordinates
+        Ps = P / Sd[:, None] / Sd[None, :]
+        Ls = L * Sd[None, :, None]
+        return max(float((l.T @ Ps @ l)[0, 0]) for l in Ls) / float(np.linalg.eigvalsh(Ps)[0])
+
+    st = dm.solve_region_structured(drifts, C, wreg, 1e-6, "min_gain")
+    assert st.ok and "min_gain (primal-dual)" in st.status, st.status
+    ver = dm.verify_discrete(sd, zr, st.P, st.L * sd.model.Ts)
+    assert ver.passed, ver.summary()
+    ref = dm.solve_region_lmi(drifts * Sd[None, :, None] / Sd[None, None, :], C / Sd[None, :],
+                              wreg, 1e-6, "min_gain")
+    assert ref.ok
+    v_st = value(st.P, st.L)
+    v_ref = value(ref.P * Sd[:, None] * Sd[None, :], ref.L / Sd[None, :, None])
+    # CLARABEL's answer is backed off by BACKOFF; the structured one stops
+    # within BACKOFF/2 of its dual bound
+    assert v_ref / (1 + dm.BACKOFF) * 0.99 <= v_st <= v_ref * 1.01, (v_st, v_ref)
+
+
+def test_structured_h2_matches_clarabel():
+    """The structured H2 design (mixed H2 / region LMIs) reaches the cvxpy +
+    CLARABEL optimum of the same problem; the design through ``design()``
+    from STRUCTURED_MIN_STATES states on uses it and verifies."""
+    dm = _design_mod
+    sd, zr, wreg, drifts = _structured_case(2, 5, 2)
+    n, Ts = sd.model.n_states, sd.model.Ts
+    h2 = {"Ts": Ts, "W": 0.01 * np.eye(n), "V": 1.0, "aggregate": "sum"}
+    st = dm.solve_region_structured(drifts, sd.model.C, wreg, 1e-6, "h2", h2=h2)
+    assert st.ok and "h2 (primal-dual)" in st.status, st.status
+    assert dm.verify_discrete(sd, zr, st.P, st.L * Ts).passed
+    ref = dm.solve_region_lmi(drifts, sd.model.C, wreg, 1e-6, "h2", h2=h2)
+    b_st, b_ref = float(np.sum(st.bound)), float(np.sum(ref.bound))
+    assert b_ref / (1 + BACKOFF_H2) * 0.995 <= b_st <= b_ref * 1.005, (b_st, b_ref)
+    # the bound holds for the achieved cost (Lyapunov solve from L alone)
+    acc = dm.accuracy(sd, st.L * Ts, h2["W"], 1.0, st.bound)
+    assert np.all(acc.cost <= acc.bound * (1 + 1e-6))
+    # through design(): 10 states, structured, verified
+    sd10 = discretize(rc_chain(seed=5, N=9, M=2))
+    ev = np.concatenate([np.linalg.eigvals(a) for a in sd10.model.A])
+    lo, hi = 1.2 * np.max(-ev.real), 1.3 * np.min(-ev.real)
+    reg = ellipse(0.5 * (lo + hi), 0.5 * (lo - hi), 0.5 * (lo - hi))
+    d = design(sd10, reg, objective="h2", process_noise=[0.01] * 10, sensor_noise=0.1)
+    _assert_discrete_ok(sd10, d, reg)
+    assert d.solver["name"] == "structured" and "h2 (primal-dual)" in d.solver["status"]
+    assert np.all(d.accuracy.cost <= d.accuracy.bound * (1 + 1e-6))

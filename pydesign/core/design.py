@@ -1006,13 +1006,13 @@ def _place(drifts, C, region_lmi: Region, margin, objective, solver, solver_opts
 def _solve_dispatch(drifts, C, region_lmi, margin, obj, solver, solver_opts, h2):
     """cvxpy + ``solver`` up to ``STRUCTURED_MIN_STATES - 1`` states (the
     shipped examples' exact path); from ``STRUCTURED_MIN_STATES`` states on
-    the structured barrier solver for "feasibility" and "min_gain" (cvxpy's
-    dense KKT blocks take minutes there), falling back to cvxpy if it finds
-    no point. "h2" always goes through cvxpy."""
+    the structured primal-dual solver for every objective (cvxpy's dense KKT
+    blocks take minutes there), falling back to cvxpy up to 16 states if it
+    finds no point."""
     n = drifts.shape[1]
-    if n >= STRUCTURED_MIN_STATES and obj in ("feasibility", "min_gain") and C.shape[0] == 1:
+    if n >= STRUCTURED_MIN_STATES and C.shape[0] == 1 and (obj != "h2" or h2 is not None):
         sol = solve_region_structured(drifts, C, region_lmi, margin, obj,
-                                      time_limit=STRUCTURED_TIME_LIMIT)
+                                      time_limit=STRUCTURED_TIME_LIMIT, h2=h2)
         if sol.ok or n > 16:   # cvxpy would take minutes and gigabytes there
             return sol
     return solve_region_lmi(drifts, C, region_lmi, margin, obj, solver, solver_opts, h2=h2)
@@ -1200,9 +1200,9 @@ def design(sampled: SampledModel, region: Region, method: str = "discrete",
         P, L = sol.P, sol.L * Ts
         status = sol.status
         bound = None if sol.bound is None else sol.bound * noise[1]
-        if sol.solver == "structured" and ("limit" in status or "stalled" in status):
-            warns.append(f"structured solver: {status}: the gains are verified but not the "
-                         f"smallest")
+        if sol.solver == "structured" and NOT_OPTIMAL in status:
+            worse = "not accuracy-optimal" if objective == "h2" else "not the smallest"
+            warns.append(f"structured solver: {status}: the gains are verified but {worse}")
     else:
         L = np.array([sampled.Psi[k] @ cont.L[k] for k in range(M)])
         P, sigma, status, wall = _solve_lyapunov_bisect(sampled, L, margin, solver, solver_opts)
@@ -1283,30 +1283,40 @@ def _obs_scaling(drifts: np.ndarray, C: np.ndarray) -> np.ndarray:
     return np.clip(d / d.max(), floor, 1.0)
 
 
-#: from this many states on, feasibility / min_gain use the structured solver
+#: from this many states on, all three objectives use the structured solver
 STRUCTURED_MIN_STATES = 9
-#: CPU-time cap [s] of one structured solve phase (min_gain keeps its best
-#: strictly feasible iterate; the status names the gap bound reached)
+#: CPU-time cap [s] of one structured solve phase (an optimisation keeps its
+#: last strictly feasible iterate; the status names the gap reached)
 STRUCTURED_TIME_LIMIT = 60.0
-#: CPU-time cap [s] of the structured min_gain phase
-MIN_GAIN_TIME_LIMIT = 15.0
 #: P <= KAPPA I bounds the structured solver's phase I (the LMIs are
 #: homogeneous in (P, Y): only the ratio to the margin matters)
 KAPPA = 1e6
-#: initial barrier weights (x nu / objective) of the two phases
-TAU0_I, TAU0_II = 1.0, 10.0
-#: min_gain: P <= KAPPA2 lambda_max(P_start) I (inactive at the optimum in
-#: practice; the verified result is what counts)
-KAPPA2 = 100.0
+#: initial barrier weight (x nu / objective) of phase I
+TAU0_I = 1.0
+#: min_gain: P <= KAPPA2 lambda_max(P_start) I (scaled coordinates) keeps
+#: the primal-dual iterates off the flat large-P directions (n = 20, M = 8:
+#: 1e1 active, mu 0.0024; 1e2 mu 0.00141; 1e3 / 1e4 / 1e6 the method ended
+#: at 0.0038 / 0.005-0.036 / 0.0083; cvxpy + CLARABEL on the same scaled
+#: problem 0.00207, the barrier path 0.00188 after 300 steps)
+KAPPA2 = 1e2
 #: phase I stops at t < -(margin + DEEP_REL |P|): slack for forming L = P^-1 Y
 DEEP_REL = 1e-8
-#: min_gain Newton-step cap of the structured solver: the last iterate is
-#: strictly feasible, so a capped run still gives a verified (if not the
-#: smallest) gain; the status names the gap bound reached
-MAX_NEWTON_II = 300
+#: the optimisation phase also stops when its objective moved by less than
+#: STALL_REL (relative) over 3 iterations with the dual residual small: the
+#: true gap ``<S, Z> + |rd' x|`` has a rounding floor there (n = 20: the
+#: last 15 of 85 iterations changed mu by < 0.1 %)
+STALL_REL = 1e-3
+#: status tag of a structured optimisation that ended early (design warns)
+NOT_OPTIMAL = " [not optimal]"
+#: iteration cap of the primal-dual optimisation phase (min_gain, h2)
+MAX_ITER_II = 100
 #: iteration cap of the primal-dual phase I (n = 20: 16 iterations, n = 40:
 #: 53; the barrier path needed 49 / 159 Newton steps)
 MAX_NEWTON_I = 300
+#: the optimisation phase imposes the region LMIs with the relative margin
+#: ``R <= -MARGIN_II margin P``: its end point lies near the boundary, and
+#: verification asks for margin/2 after the normalisation P >= I
+MARGIN_II = 2.0
 
 
 def _region_terms(Lr: np.ndarray, Mr: np.ndarray, D: np.ndarray, C: np.ndarray, sign: float):
@@ -1335,19 +1345,120 @@ def _region_terms(Lr: np.ndarray, Mr: np.ndarray, D: np.ndarray, C: np.ndarray, 
     return terms, (U, V)
 
 
+
+
+def _region_lmis(pr, sdp, drifts, C, blocks, mg: np.ndarray, with_t: bool, rel: float = 0.0):
+    """Region LMIs ``-R_kc(P, Y_k) - I (x) diag(mg) - rel I (x) P >= 0`` (plus
+    ``t I`` in phase I) of every mode and primitive, added to ``pr``."""
+    M = drifts.shape[0]
+    for k in range(M):
+        for Lr, Mr in blocks:
+            n = mg.shape[0]
+            N = Lr.shape[0] * n
+            terms, UV = _region_terms(Lr, Mr, drifts[k], C, -1.0)
+            if rel:
+                # -rel I (x) P, folded into the terms (J_a, .) that carry P
+                # itself (fewer Kronecker pairs in the Hessian)
+                terms = list(terms)
+                for a in range(Lr.shape[0]):
+                    G, H = terms[2 * a]
+                    terms[2 * a] = (G, H - rel * G)
+            vec = {f"Y{k}": UV}
+            if with_t:
+                vec["t"] = (np.eye(N)[None] / np.sqrt(2.0), np.eye(N)[None] / np.sqrt(2.0))
+            C0 = -np.kron(np.eye(Lr.shape[0]), mg if mg.ndim == 2 else np.diag(mg))
+            pr.add(sdp.Lmi(N, C0, sym={"P": terms}, vec=vec, name=f"region{k}"))
+
+
+def _gain_lmi(sdp, n: int, k: int):
+    """``[[mu, Y_k'], [Y_k, P]] >= 0`` (``L_k' P L_k <= mu``)."""
+    Np = n + 1
+    J1 = np.zeros((Np, n)); J1[1:] = np.eye(n)
+    e0 = np.zeros(Np); e0[0] = 1.0
+    U = np.zeros((n, Np, 1)); V = np.zeros((n, Np, 1))
+    U[:, 0, 0] = 1.0
+    V[np.arange(n), 1 + np.arange(n), 0] = 1.0
+    return sdp.Lmi(Np, np.zeros((Np, Np)), sym={"P": [(J1, J1)]},
+                   vec={f"Y{k}": (U, V), "mu": (e0[None, :, None] / np.sqrt(2.0),
+                                                e0[None, :, None] / np.sqrt(2.0))},
+                   name=f"gain{k}")
+
+
+def _h2_lmis(sdp, D: np.ndarray, C: np.ndarray, Ts: float, V: float, Q: np.ndarray, k: int):
+    """The two H2 LMIs of mode ``k`` (module docstring; ``_h2_constraints``
+    is the same for cvxpy) in the structured form, with the error weight
+    ``Q`` (n,) diagonal (``I`` in the original coordinates):
+    ``[[-(Q + X + X'), (X + R_k)'], [X + R_k, P/Ts - R_k]] >= 0``, ``X = P D - Y_k C``,
+    and ``[[z_k, sqrt(V) Y_k'], [sqrt(V) Y_k, P/Ts - R_k]] >= 0``."""
+    n = D.shape[0]
+    I = np.eye(n)
+    J1 = np.vstack([I, np.zeros((n, n))])
+    J2 = np.vstack([np.zeros((n, n)), I])
+    C0 = np.zeros((2 * n, 2 * n))
+    C0[:n, :n] = -Q
+    # X = P D: [[-(PD + D'P), D'P], [PD, P/Ts]]
+    tP = [(J1, -J1 @ D.T), (J1 @ D.T, -J1), (J1 @ D.T, J2), (J2, J1 @ D.T), (J2, J2 / Ts)]
+    tR = [(J1, J2), (J2, J1), (J2, -J2)]
+    # X = -Y C, coordinate i: (a - b) c' + c (a - b)', a = J1 e_i, b = J2 e_i, c = J1 C'
+    cv = J1 @ C.reshape(-1)
+    U = (J1 - J2).T[:, :, None]                                   # (n, 2n, 1)
+    Vv = np.broadcast_to(cv[None, :, None], (n, 2 * n, 1)).copy()
+    h1 = sdp.Lmi(2 * n, C0, sym={"P": tP, f"R{k}": tR}, vec={f"Y{k}": (U, Vv)}, name=f"h2a{k}")
+    Np = n + 1
+    J = np.zeros((Np, n)); J[1:] = I
+    e0 = np.zeros(Np); e0[0] = 1.0
+    U2 = np.zeros((n, Np, 1)); V2 = np.zeros((n, Np, 1))
+    U2[:, 0, 0] = np.sqrt(V)
+    V2[np.arange(n), 1 + np.arange(n), 0] = 1.0
+    h2 = sdp.Lmi(Np, np.zeros((Np, Np)), sym={"P": [(J, J / Ts)], f"R{k}": [(J, -J)]},
+                 vec={f"Y{k}": (U2, V2), f"z{k}": (e0[None, :, None] / np.sqrt(2.0),
+                                                  e0[None, :, None] / np.sqrt(2.0))},
+                 name=f"h2b{k}")
+    return h1, h2
+
+
+def _svec(X: np.ndarray) -> np.ndarray:
+    ia, ib = np.triu_indices(X.shape[0])
+    return X[ia, ib]
+
+
+def _trace_form(W: np.ndarray) -> np.ndarray:
+    """(q,) ``w`` with ``trace(W X) = w . svec(X)`` (basis E_aa, E_ab + E_ba)."""
+    ia, ib = np.triu_indices(W.shape[0])
+    return np.where(ia == ib, 1.0, 2.0) * W[ia, ib]
+
+
 def solve_region_structured(drifts: np.ndarray, C: np.ndarray, region: Region,
                             margin: float = 1e-6, objective: str = "min_gain",
-                            time_limit: float = 600.0) -> LmiSolution:
-    """The problem of ``solve_region_lmi`` (feasibility or min_gain) with the
-    structured barrier solver of ``pydesign.core.sdp``.
+                            time_limit: float = 600.0, h2: dict | None = None) -> LmiSolution:
+    """The problem of ``solve_region_lmi`` (all three objectives) with the
+    structured primal-dual solver of ``pydesign.core.sdp``.
 
-    Phase I: minimise ``t`` with ``R_kc(P, Y_k) <= (t - margin) I``,
-    ``I <= P <= KAPPA I``, stopped once ``t < -(margin + 1e-6 |P|)`` (a
-    margin relative to ``P`` so that forming ``L = P^-1 Y`` keeps it).
-    "min_gain" then minimises ``mu`` (``[[mu, Y_k'], [Y_k, P]] >= 0``) with
-    the region LMIs at ``-margin``, stopped on the central path at a gap
-    bound of ``BACKOFF / 2`` of ``mu`` (the centred point the cvxpy path
-    gets by its back-off re-solve). Unverified, like ``solve_region_lmi``."""
+    Coordinates: for feasibility and min_gain the states are scaled by
+    ``_obs_scaling`` (``x~ = S x``; congruent LMIs, only the normalisation
+    ``P >= I`` is taken there); h2 is solved unscaled (its optimum ``P`` is
+    ``>= I/2`` in the original coordinates). Phase I: minimise ``t`` with
+    ``R_kc(P, Y_k) <= (t - margin) I``, ``I <= P <= KAPPA I``, stopped once
+    ``t < -(margin + DEEP_REL |P|)``. "feasibility" ends there. (Asking
+    phase I for the relative slack ``2 MARGIN_II margin |P|`` instead cost
+    75 instead of 53 iterations at n = 40 and a worse min_gain start.)
+
+    The optimisation phase ("min_gain": ``mu`` with ``[[mu, Y_k'], [Y_k,
+    P]] >= 0`` and ``P <= KAPPA2 lambda_max(P_start) I``; "h2": the H2 bound
+    of ``solve_region_lmi``) starts from the phase-I point, scaled up to
+    meet ``P >= I`` and the margins, after the congruence by the Cholesky
+    factor of that start (``P_start -> I``; the constraints are carried
+    over exactly). Its region LMIs carry ``MARGIN_II margin`` both as an
+    absolute margin and as the relative one ``R <= -eps P`` (congruence
+    invariant: after the normalisation ``P >= I`` in the original
+    coordinates it still gives ``R <= -eps I``, which the primal-dual end
+    point near the boundary needs; ``eps`` smaller if the phase-I point has
+    less relative slack). HKM with Mehrotra's corrector; it stops at a
+    relative true gap of ``BACKOFF/2`` (min_gain) or ``BACKOFF_H2/2`` (h2),
+    or when the objective stalls (the dual residual's rounding floor). The
+    last iterate is strictly feasible whatever the status. Unverified, like
+    ``solve_region_lmi``; ``bound`` (h2) is the per-mode H2 bound in the
+    units of ``h2["W"]``."""
     from . import sdp
 
     t0 = time.perf_counter()
@@ -1355,59 +1466,34 @@ def solve_region_structured(drifts: np.ndarray, C: np.ndarray, region: Region,
     M, n, _ = drifts.shape
     if C.shape[0] != 1:
         raise DesignError("the structured solver handles one sensor")
+    drifts0, C0m = drifts, C
     # symmetric diagonal scaling x~ = S x (the region LMIs are congruent, only
     # the normalisation I <= P <= KAPPA I changes): S from the observability
     # Gramian of the mean drift, so weakly observable directions do not need
     # a huge spread of P
-    Sd = _obs_scaling(drifts, C) if SCALE_STATES else np.ones(n)
+    # h2 is solved unscaled: its optimum P is >= I/2 in the original
+    # coordinates (the H2 LMIs imply it), i.e. graded like S^-2 in the
+    # scaled ones, and the phase-I point scaled up to that was 1e5 x the
+    # optimal bound away (n = 20: stuck at 7e7, the optimum is 908)
+    Sd = _obs_scaling(drifts, C) if SCALE_STATES and objective != "h2" else np.ones(n)
     drifts = drifts * Sd[None, :, None] / Sd[None, None, :]
     C = C / Sd[None, :]
     blocks = region.blocks()
-
-    def build(with_t: bool, with_mu: bool, kappa: float = KAPPA):
-        pr = sdp.Problem()
-        pr.sym_group("P", n)
-        for k in range(M):
-            pr.vec_group(f"Y{k}", n)
-        if with_t:
-            pr.vec_group("t", 1)
-        if with_mu:
-            pr.vec_group("mu", 1)
-        I = np.eye(n)
-        pr.add(sdp.Lmi(n, -I, sym={"P": [(I, I)]}, name="P>=I"))
-        # bounds the homogeneous problem: without it the barrier has recession
-        # directions (P growing where the open loop already meets the region)
-        pr.add(sdp.Lmi(n, kappa * I, sym={"P": [(I, -I)]}, name="P<=kI"))
-        for k in range(M):
-            for Lr, Mr in blocks:
-                N = Lr.shape[0] * n
-                terms, UV = _region_terms(Lr, Mr, drifts[k], C, -1.0)
-                vec = {f"Y{k}": UV}
-                if with_t:
-                    vec["t"] = (np.eye(N)[None] / np.sqrt(2.0), np.eye(N)[None] / np.sqrt(2.0))
-                pr.add(sdp.Lmi(N, -margin * np.eye(N), sym={"P": terms}, vec=vec,
-                               name=f"region{k}"))
-            if with_mu:
-                Np = n + 1
-                J1 = np.zeros((Np, n)); J1[1:] = np.eye(n)
-                e0 = np.zeros(Np); e0[0] = 1.0
-                U = np.zeros((n, Np, 1)); V = np.zeros((n, Np, 1))
-                for i in range(n):
-                    U[i, :, 0] = e0
-                    V[i, 1 + i, 0] = 1.0
-                pr.add(sdp.Lmi(Np, np.zeros((Np, Np)), sym={"P": [(J1, J1)]},
-                               vec={f"Y{k}": (U, V),
-                                    "mu": (e0[None, :, None] / np.sqrt(2.0),
-                                           e0[None, :, None] / np.sqrt(2.0))},
-                               name=f"gain{k}"))
-        return pr
-
-    pr = build(True, False)
     q = n * (n + 1) // 2
+    I = np.eye(n)
+
+    pr = sdp.Problem()
+    pr.sym_group("P", n)
+    for k in range(M):
+        pr.vec_group(f"Y{k}", n)
+    pr.vec_group("t", 1)
+    pr.add(sdp.Lmi(n, -I, sym={"P": [(I, I)]}, name="P>=I"))
+    # bounds the homogeneous problem: without it the barrier has recession
+    # directions (P growing where the open loop already meets the region)
+    pr.add(sdp.Lmi(n, KAPPA * I, sym={"P": [(I, -I)]}, name="P<=kI"))
+    _region_lmis(pr, sdp, drifts, C, blocks, np.full(n, margin), True)
     x0 = np.zeros(pr.nx)
-    P0 = np.sqrt(KAPPA) * np.eye(n)
-    ia, ib = np.triu_indices(n)
-    x0[:q] = P0[ia, ib]
+    x0[:q] = _svec(np.sqrt(KAPPA) * I)
     it_ = pr.nx - 1
     worst = 0.0
     for lmi in pr.lmis[2:]:   # the region LMIs
@@ -1419,54 +1505,36 @@ def solve_region_structured(drifts: np.ndarray, C: np.ndarray, region: Region,
     def deep(x):
         return x[it_] < -(margin + DEEP_REL * np.linalg.norm(pr.smat("P", x), 2))
 
-    if objective == "feasibility":
-        # primal-dual phase I (it stops on the primal slack alone)
-        r1 = pr.solve_pd(c, x0, tau0=TAU0_I / max(1e-12, abs(x0[it_])), stop=deep,
-                         max_iter=MAX_NEWTON_I, time_limit=time_limit)
-        how = "primal-dual"
-    else:
-        # min_gain starts from phase I's end point: the barrier path ends
-        # near its central path, the primal-dual one does not (measured at
-        # n = 10: the min_gain barrier then ended at a gap bound of 190 %
-        # of mu instead of 12 % within its step cap)
-        r1 = pr.solve(c, x0, tau0=TAU0_I / max(1e-12, abs(x0[it_])), stop=deep,
-                      gap_tol=lambda v: 0.5 * abs(v) + 1e-12, time_limit=time_limit)
-        how = "barrier"
-    status = f"phase I ({how}) {r1.status} after {r1.iters} steps"
+    # primal-dual phase I (it stops on the primal slack alone)
+    r1 = pr.solve_pd(c, x0, tau0=TAU0_I / max(1e-12, abs(x0[it_])), stop=deep,
+                     max_iter=MAX_NEWTON_I, time_limit=time_limit)
+    status = f"phase I (primal-dual) {r1.status} after {r1.iters} steps"
     x = r1.x
     if x is None or not x[it_] < -margin:
         tval = float("nan") if x is None else float(x[it_])
         return LmiSolution(None, None, f"{status}, t = {tval:.3g}",
                            time.perf_counter() - t0, r1.time_s, "structured")
     stime = r1.time_s
-    if objective == "min_gain":
-        # the LMIs are homogeneous in (P, Y) but for the margins: shrink the
-        # phase-I point towards P >= I, where the smallest gains live
-        Pm = pr.smat("P", x)
-        alpha = min(1.0, 2.0 * max(1.0 / float(np.linalg.eigvalsh(Pm)[0]),
-                                   margin / (margin - float(x[it_]))))
-        kap2 = KAPPA2 * alpha * float(np.linalg.eigvalsh(Pm)[-1])
-        pr2 = build(False, True, kap2)
-        x2 = np.zeros(pr2.nx)
-        x2[:-1] = alpha * x[:-1]
-        Pm = pr.smat("P", x2)
-        mu0 = max(float(x2[q + k * n:q + (k + 1) * n] @ np.linalg.solve(
-            Pm, x2[q + k * n:q + (k + 1) * n])) for k in range(M))
-        x2[-1] = 1.5 * mu0 + 1e-9
-        c2 = np.zeros(pr2.nx); c2[-1] = 1.0
-        r2 = pr2.solve(c2, x2, tau0=TAU0_II * pr2.nu() / max(x2[-1], 1e-12),
-                       gap_tol=lambda v: 0.5 * BACKOFF * abs(v), max_newton=MAX_NEWTON_II,
-                       time_limit=min(MIN_GAIN_TIME_LIMIT,
-                                      max(5.0, time_limit - (time.process_time() - cpu0))))
-        stime += r2.time_s
-        status += (f"; min_gain {r2.status} after {r2.iters} Newton steps (gap bound "
-                   f"{r2.gap:.2g}, mu {r2.value:.3g})")
-        if r2.x is not None:
-            x = np.concatenate([r2.x[:-1], [0.0]])
     Pv = pr.smat("P", x)
-    Ys = [x[q + k * n:q + (k + 1) * n].reshape(n, 1) for k in range(M)]
+    Ys = np.array([x[q + k * n:q + (k + 1) * n] for k in range(M)])      # (M, n)
+    bound = None
+    if objective in ("min_gain", "h2"):
+        left = max(5.0, time_limit - (time.process_time() - cpu0))
+        out = _structured_optimise(sdp, objective, drifts, C, blocks, margin, Sd, Pv, Ys,
+                                   float(x[it_]), h2, left)
+        if out is not None:
+            Pv, Ys, r2, bound = out
+            stime += r2.time_s
+            what = "mu" if objective == "min_gain" else "H2 bound"
+            status += (f"; {objective} (primal-dual) {r2.status} after {r2.iters} steps (gap "
+                       f"{r2.gap:.2g}, {what} {r2.value:.4g})")
+            if r2.status not in ("converged", "objective stalled"):
+                status += NOT_OPTIMAL
+        else:
+            status += f"; {objective}: no strictly feasible start (phase-I point kept)" + \
+                NOT_OPTIMAL
     try:
-        L = np.array([np.linalg.solve(Pv, Y) for Y in Ys]) / Sd[None, :, None]
+        L = np.array([np.linalg.solve(Pv, Y.reshape(n, 1)) for Y in Ys]) / Sd[None, :, None]
         Pv = Pv * Sd[:, None] * Sd[None, :]
     except np.linalg.LinAlgError:
         return LmiSolution(None, None, status + " (singular P)", time.perf_counter() - t0,
@@ -1475,4 +1543,145 @@ def solve_region_structured(drifts: np.ndarray, C: np.ndarray, region: Region,
     if Pn is None or not np.all(np.isfinite(L)):
         return LmiSolution(None, None, status + " (P not positive)", time.perf_counter() - t0,
                            stime, "structured")
-    return LmiSolution(Pn, L, status, time.perf_counter() - t0, stime, "structured")
+    return LmiSolution(Pn, L, status, time.perf_counter() - t0, stime, "structured", bound)
+
+
+def _structured_optimise(sdp, objective, drifts, C, blocks, margin, Sd, P1, Y1, t1, h2,
+                         time_limit):
+    """The optimisation phase of ``solve_region_structured`` from the phase-I
+    point ``(P1, Y1)`` (scaled coordinates, region LMIs at ``t1 - margin``).
+    Returns ``(P, Y (M, n), Result, bound)`` in the scaled coordinates
+    (``bound`` (M,) the per-mode H2 bounds for "h2", else None), or None
+    without a strictly feasible start."""
+    M, n, _ = drifts.shape
+    q = n * (n + 1) // 2
+    I = np.eye(n)
+    # the region LMIs carry the relative margin R <= -MARGIN_II margin P
+    # (congruence-invariant: after the normalisation P >= I in any
+    # coordinates it gives R <= -MARGIN_II margin I); the phase-I point has it
+    if objective == "min_gain":
+        lo = np.ones(n)             # P >= I in the scaled coordinates (as phase I)
+        alpha = 2.0 / float(np.linalg.eigvalsh(P1)[0])
+    else:
+        # P >= I in the original coordinates (the problem of solve_region_lmi,
+        # whose optimum this matches): P~ >= S^-2; a strictly feasible start
+        # with R_k = 0 (P_k = P) needs (1 - rho_k^2) P / Ts > Q: P large enough
+        lo = 1.0 / Sd ** 2
+        need = float(sla.eigh(np.diag(lo), P1, eigvals_only=True)[-1])
+        Ts = float(h2["Ts"])
+        rho2 = 0.0
+        for k in range(M):
+            F = I + Ts * (drifts[k] - np.linalg.solve(P1, Y1[k])[:, None] * C)
+            rho2 = max(rho2, float(sla.eigh(_sym(F.T @ P1 @ F), P1, eigvals_only=True)[-1]))
+        if not rho2 < 1.0:
+            return None
+        alpha = max(2.0 * need, need * 4.0 * Ts / (1.0 - rho2))
+    # relative slack of the phase-I point: R <= (t1 - margin) I <= -r1 P1
+    r1 = (margin - t1) / float(np.linalg.eigvalsh(P1)[-1])
+    eps = min(MARGIN_II * margin, 0.5 * r1)
+    # ... and the absolute margin MARGIN_II margin diag(lo) needs
+    alpha = max(alpha, 4.0 * MARGIN_II * margin * float(np.max(lo)) / (margin - t1))
+    P2, Y2 = alpha * P1, alpha * Y1
+    # second congruence z = E x~ (E = chol(P_start)'): the start P is I
+    E = np.linalg.cholesky(P2).T
+    Ei = np.linalg.inv(E)
+    P2 = _sym(Ei.T @ P2 @ Ei)
+    Y2 = Y2 @ Ei                      # rows: Y_z = E^-T Y
+    dr = np.array([E @ D @ Ei for D in drifts])
+    Cz = C @ Ei
+    lo_z = _sym(Ei.T @ np.diag(lo) @ Ei)
+    pr = sdp.Problem()
+    pr.sym_group("P", n)
+    for k in range(M):
+        pr.vec_group(f"Y{k}", n)
+    pr.add(sdp.Lmi(n, -lo_z, sym={"P": [(I, I)]}, name="P>=I"))
+    # margins: relative eps P (what the start allows, up to MARGIN_II margin)
+    # and absolute MARGIN_II margin diag(lo) (P >= diag(lo) is the normalisation)
+    _region_lmis(pr, sdp, dr, Cz, blocks, MARGIN_II * margin * lo_z, False, rel=eps)
+    x = np.concatenate([_svec(P2), Y2.ravel()])
+    if objective == "min_gain":
+        kap2 = KAPPA2 * float(np.linalg.eigvalsh(E.T @ P2 @ E)[-1])
+        pr.add(sdp.Lmi(n, kap2 * _sym(Ei.T @ Ei), sym={"P": [(I, -I)]}, name="P<=kI"))
+        pr.vec_group("mu", 1)
+        for k in range(M):
+            pr.add(_gain_lmi(sdp, n, k))
+        mu0 = max(float(Y2[k] @ np.linalg.solve(P2, Y2[k])) for k in range(M))
+        x = np.concatenate([x, [1.5 * mu0 + 1e-9]])
+        c = np.zeros(pr.nx); c[-1] = 1.0
+        back = BACKOFF
+    else:
+        Ts, V = float(h2["Ts"]), float(h2["V"])
+        T = E * Sd[None, :]                               # z = T x (original x)
+        Wz = _sym(T @ np.asarray(h2["W"], float) @ T.T)
+        Ti = np.linalg.inv(T)
+        Q = _sym(Ti.T @ Ti)                               # e'e = z' Q z
+        for k in range(M):
+            pr.sym_group(f"R{k}", n)
+        for k in range(M):
+            pr.vec_group(f"z{k}", 1)
+        for k in range(M):
+            for lm in _h2_lmis(sdp, dr[k], Cz, Ts, V, Q, k):
+                pr.add(lm)
+        zs = [2.0 * V * Ts * float(Y2[k] @ np.linalg.solve(P2, Y2[k])) + 1e-9 for k in range(M)]
+        x = np.concatenate([x, np.zeros(M * q), zs])
+        wq = _trace_form(Wz)
+        offR = q + M * n
+        offz = offR + M * q
+        costs = []
+        for k in range(M):
+            a = np.zeros(pr.nx)
+            a[:q] = wq / Ts
+            a[offR + k * q:offR + (k + 1) * q] = wq
+            a[offz + k] = 1.0
+            costs.append(a)
+        if h2.get("aggregate", "sum") == "max":
+            pr.vec_group("t", 1)
+            for k, a in enumerate(costs):
+                costs[k] = np.concatenate([a, [0.0]])
+            x = np.concatenate([x, [1.5 * max(float(a @ np.append(x, 0.0)) for a in costs)
+                                    + 1e-9]])
+            _max_lmis(pr, sdp, costs, n, M)
+            c = np.zeros(pr.nx); c[-1] = 1.0
+        else:
+            c = sum(costs)
+        back = BACKOFF_H2
+    # HKM direction with Mehrotra's corrector; the start dual is S^-1 / tau0
+    r = pr.solve_pd(c, x, tau0=pr.nu() / max(abs(float(c @ x)), 1e-300),
+                    gap_tol=lambda v: 0.5 * back * abs(v), max_iter=MAX_ITER_II,
+                    time_limit=time_limit, true_gap=True, corrector=True,
+                    stall_rel=STALL_REL)
+    if r.x is None:
+        return None
+    Pz = pr.smat("P", r.x)
+    Yz = np.array([r.x[q + k * n:q + (k + 1) * n] for k in range(M)])
+    bound = None
+    if objective == "h2":
+        bound = np.array([float(a @ r.x) for a in costs])
+    # back to the scaled coordinates: P = E Pz E, Y = E Yz
+    return _sym(E.T @ Pz @ E), Yz @ E, r, bound
+
+
+def _max_lmis(pr, sdp, costs, n, M):
+    """``t - cost_k(x) >= 0`` as 1 x 1 LMIs (objective h2, aggregate max)."""
+    q = n * (n + 1) // 2
+    for k, a in enumerate(costs):
+        sym, vec = {}, {}
+        for name, (kind, size, off, cnt) in pr.groups.items():
+            w = a[off:off + cnt]
+            if not np.any(w):
+                continue
+            if kind == "sym":
+                # -trace(Wx X) as sum_l g_l' X h_l, Wx from the svec weights
+                ia, ib = np.triu_indices(size)
+                Wx = np.zeros((size, size))
+                Wx[ia, ib] = np.where(ia == ib, w, w / 2.0)
+                Wx = Wx + np.triu(Wx, 1).T
+                ev, U = np.linalg.eigh(Wx)
+                sym[name] = [(np.sqrt(abs(e)) * U[:, [l]].T,
+                              -np.sign(e) * np.sqrt(abs(e)) * U[:, [l]].T)
+                             for l, e in enumerate(ev) if e != 0]
+            else:
+                vec[name] = (np.ones((size, 1, 1)) / np.sqrt(2.0),
+                             -(w / np.sqrt(2.0)).reshape(size, 1, 1))
+        vec["t"] = (np.ones((1, 1, 1)) / np.sqrt(2.0), np.ones((1, 1, 1)) / np.sqrt(2.0))
+        pr.add(sdp.Lmi(1, np.zeros((1, 1)), sym=sym, vec=vec, name=f"max{k}"))

@@ -27,11 +27,13 @@ results are still verified independently by the caller.
 ``Problem.solve_pd`` is a primal-dual interior-point method on the same
 structure (HKM direction: the Schur matrix ``<A_i, S^-1 A_j Z>`` is formed
 by the same products as the barrier Hessian with the dual ``Z`` on one
-side), used for phase I of the design (n = 20: 16 instead of 49 steps) and
+side; optionally Mehrotra's second-order corrector), used for every phase of the design (phase I, min_gain, h2) and
 for the invariant-ellipsoid state bounds of ``quantize``. Its dual residual
-has a rounding floor on badly scaled problems (the design's ``min_gain``
-phase, ``P`` spread over 1e5: it stalled above the optimum, 2-6x larger
-``L'PL`` than the barrier path), which is why ``min_gain`` keeps the barrier.
+has a rounding floor on badly scaled problems (``eps |Z| |A|``, with the
+design's ``P`` spread over 1e5), so the optimisation phases test the true
+gap ``<S, Z> + |rd' x|`` and stop when the objective stalls; the design's
+conditioning (a congruence by the start ``P``, a relative margin, a bound
+on ``P``) is set up by the caller (``design.solve_region_structured``).
 """
 from __future__ import annotations
 
@@ -42,7 +44,7 @@ import numpy as np
 import scipy.linalg as sla
 
 TAU_STEP = 10.0
-#: barrier centring steps before the primal-dual method (0: none)
+#: print the iterations (development aid)
 _DEBUG = False
 
 
@@ -337,7 +339,8 @@ class Problem:
 
     # ------------------------------------------------------- primal-dual
     def solve_pd(self, c, x0, tau0=1.0, stop=None, gap_tol=None, max_iter=100,
-                 time_limit=600.0, res_tol=1e-4) -> Result:
+                 time_limit=600.0, res_tol=1e-4, true_gap=False,
+                 corrector=False, stall_rel=0.0) -> Result:
         """Minimise ``c'x`` subject to every ``S_j(x) >= 0`` by a primal-dual
         interior-point method (HKM direction, Mehrotra's predictor-based
         centring weight), from a strictly feasible ``x0``.
@@ -355,13 +358,23 @@ class Problem:
         ``sum <S_j, Z_j> <= gap_tol(c'x)`` with the dual residual
         ``|c - A*(Z)| <= res_tol (1 + |c|)`` ("converged"; ``gap`` is then
         ``sum <S_j, Z_j>``, a gap bound only up to that residual).
-        ``time_limit``: CPU seconds."""
+        ``time_limit``: CPU seconds. ``true_gap``: the test is instead on
+        the duality gap ``<S, Z> + |rd' x|`` (the objective difference of
+        the two iterates), which counts the dual residual against the
+        primal's size (badly scaled problems, where ``|x|`` is large).
+        ``corrector``: Mehrotra's second-order term in the centring step.
+        ``stall_rel``: with ``true_gap``, also stop ("objective stalled")
+        once ``c'x`` moved by at most that (relative) over 3 iterations
+        while ``|rd| <= res_tol (1 + |c|)``: the rounding floor of ``rd``
+        can keep the true gap above any useful tolerance."""
         from threadpoolctl import threadpool_limits
 
         with threadpool_limits(limits=1, user_api="blas"):
-            return self._solve_pd(c, x0, tau0, stop, gap_tol, max_iter, time_limit, res_tol)
+            return self._solve_pd(c, x0, tau0, stop, gap_tol, max_iter, time_limit, res_tol,
+                                  true_gap, corrector, stall_rel)
 
-    def _solve_pd(self, c, x0, tau0, stop, gap_tol, max_iter, time_limit, res_tol) -> Result:
+    def _solve_pd(self, c, x0, tau0, stop, gap_tol, max_iter, time_limit, res_tol,
+                  true_gap=False, corrector=False, stall_rel=0.0) -> Result:
         t0 = time.perf_counter()
         c0 = time.process_time()
         x = np.array(x0, dtype=float)
@@ -375,25 +388,60 @@ class Problem:
         gap = float("nan")
         status = "iteration limit"
 
-        def step_len(Lc, D):
-            """Largest a (capped at 1/0.98) with L L' + a D >= 0."""
-            Li = sla.solve_triangular(Lc, np.eye(Lc.shape[0]), lower=True, check_finite=False)
-            lam = float(np.linalg.eigvalsh(Li @ D @ Li.T)[0])
+        # LMIs grouped by size: the step-length eigenvalue problems are
+        # solved as stacks (one LAPACK call per size instead of one per LMI)
+        groups = {}
+        for j, lmi in enumerate(self.lmis):
+            groups.setdefault(lmi.N, []).append(j)
+        groups = [np.array(g) for g in groups.values()]
+
+        def inv_factors(Ls):
+            """Inverses of the lower Cholesky factors, by size group."""
+            out = [None] * len(Ls)
+            for g in groups:
+                Inv = np.linalg.inv(np.array([Ls[j] for j in g]))
+                for j, Mi in zip(g, Inv):
+                    out[j] = Mi
+            return out
+
+        def max_step(Lis, Ds):
+            """Largest a (capped at 1/0.98) with L L' + a D >= 0 for all LMIs."""
+            lam = 0.0
+            for g in groups:
+                Li = np.array([Lis[j] for j in g])
+                Dg = np.array([Ds[j] for j in g])
+                Mg = Li @ Dg @ Li.transpose(0, 2, 1)
+                lam = min(lam, float(np.min(np.linalg.eigvalsh(Mg)[:, 0])))
             return 1.0 / 0.98 if lam >= -0.98 else -1.0 / lam
 
-        def dirs(smu, cf, g1):
-            """HKM direction for the target ``S Z = smu I``."""
-            dx = sla.cho_solve(cf, smu * g1 - c, check_finite=False)
+        def dirs(smu, cf, g1, corr=None):
+            """HKM direction for the target ``S Z = smu I``; ``corr``
+            (per LMI) Mehrotra's second-order term ``sym(S^-1 dS_a dZ_a)``."""
+            rhs = smu * g1 - c
+            if corr is not None:
+                rhs = rhs - self.adjoint(corr)
+            dx = sla.cho_solve(cf, rhs, check_finite=False)
             dS, dZ = [], []
             for j, lmi in enumerate(self.lmis):
                 T = fac[j][2]
                 D = self.evaluate(lmi, dx) - lmi.C0
                 dS.append(D)
                 Y = T @ D @ Z[j]
-                dZ.append(smu * T - Z[j] - 0.5 * (Y + Y.T))
+                Rj = smu * T - Z[j] - 0.5 * (Y + Y.T)
+                dZ.append(Rj if corr is None else Rj - corr[j])
             return dx, dS, dZ
 
+        def nt_scaling(Lc, Zj):
+            """``W^-1`` of the NT scaling point ``W Z W = S`` (Todd, Toh and
+            Tutuncu): ``L_Z' L_S = U diag(sg) V'``, ``W^-1 = L_S^-T V diag(sg) V' L_S^-1``."""
+            Lz = np.linalg.cholesky(Zj)
+            _, sg, Vt = np.linalg.svd(Lz.T @ Lc)
+            Li = sla.solve_triangular(Lc, np.eye(Lc.shape[0]), lower=True, check_finite=False)
+            K = (Vt @ Li) * np.sqrt(sg)[:, None]
+            return K.T @ K
+
         it = 0
+        hist = []
         while it < max_iter:
             g1, H = self._hessian([T for _, _, T in fac], Z)
             H = 0.5 * (H + H.T)
@@ -402,10 +450,20 @@ class Problem:
             mu = sz / nu
             gap = sz + abs(float(rd @ x))
             if _DEBUG:
-                print(f"pd {it} obj {float(c @ x):.6g} mu {mu:.3g} |rd| {np.linalg.norm(rd):.3g}")
+                print(f"pd {it} obj {float(c @ x):.6g} mu {mu:.3g} |rd| {np.linalg.norm(rd):.3g}"
+                      f" rdx {float(rd @ x):.3g}")
             # the dual residual has a rounding floor (|Z| ~ mu S^-1 grows
             # near the boundary): the test is on <S, Z> with |rd| small
-            if gap_tol is not None and np.linalg.norm(rd) <= res_tol * cn and \
+            if true_gap:
+                if gap_tol is not None and gap <= gap_tol(float(c @ x)):
+                    status = "converged"
+                    break
+                hist.append(float(c @ x))
+                if stall_rel and len(hist) > 3 and np.linalg.norm(rd) <= res_tol * cn and \
+                        abs(hist[-4] - hist[-1]) <= stall_rel * abs(hist[-1]):
+                    status = "objective stalled"
+                    break
+            elif gap_tol is not None and np.linalg.norm(rd) <= res_tol * cn and \
                     sz <= gap_tol(float(c @ x)):
                 status, gap = "converged", sz
                 break
@@ -414,19 +472,27 @@ class Problem:
             try:
                 cf = sla.cho_factor(H + reg * np.eye(self.nx), lower=True, check_finite=False)
                 LZ = [np.linalg.cholesky(Zj) for Zj in Z]
+                LiS = inv_factors([Lc for _, Lc, _ in fac])
+                LiZ = inv_factors(LZ)
             except (np.linalg.LinAlgError, ValueError):
                 status = "numerical breakdown"
                 break
             # predictor (target mu = 0) sets the centring weight sigma
             dx, dS, dZ = dirs(0.0, cf, g1)
-            ap = min(1.0, min(step_len(Lc, D) for (_, Lc, _), D in zip(fac, dS)))
-            ad = min(1.0, min(step_len(Lz, D) for Lz, D in zip(LZ, dZ)))
+            ap = min(1.0, max_step(LiS, dS))
+            ad = min(1.0, max_step(LiZ, dZ))
             saff = sum(float(np.sum((S + ap * Ds) * (Zj + ad * Dz)))
                        for (S, _, _), Ds, Zj, Dz in zip(fac, dS, Z, dZ))
             sigma = min(1.0, max(0.0, (saff / max(sz, 1e-300)) ** 3))
-            dx, dS, dZ = dirs(sigma * mu, cf, g1)
-            ap = min(1.0, 0.98 * min(step_len(Lc, D) for (_, Lc, _), D in zip(fac, dS)))
-            ad = min(1.0, 0.98 * min(step_len(Lz, D) for Lz, D in zip(LZ, dZ)))
+            corr = None
+            if corrector:
+                corr = []
+                for (_, _, T), Ds, Dz in zip(fac, dS, dZ):
+                    Yc = T @ Ds @ Dz
+                    corr.append(0.5 * (Yc + Yc.T))
+            dx, dS, dZ = dirs(sigma * mu, cf, g1, corr)
+            ap = min(1.0, 0.98 * max_step(LiS, dS))
+            ad = min(1.0, 0.98 * max_step(LiZ, dZ))
             xn = x + ap * dx
             fn = self._factor(xn)
             while fn is None and ap > 1e-12:       # rounding at the boundary: back off
