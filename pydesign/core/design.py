@@ -972,17 +972,16 @@ def _place(drifts, C, region_lmi: Region, margin, objective, solver, solver_opts
                               h2 if obj == "h2" else None)
         wall += sol.solve_time_s
         if not sol.ok:
-            msgs.append(f"{obj}: solver {solver} status {sol.status!r}")
+            msgs.append(f"{obj}: solver {sol.solver} found no solution, status {sol.status!r}")
             continue
         ver = verify(sol, list(range(len(names))))
         if ver.passed:
             if obj != objective:
                 worse = "not accuracy-optimal" if objective == "h2" else "larger gains"
-                notes.append(f"{plane_note.strip(' ()')}: the {objective} solution failed "
-                             f"verification ({msgs[-1]}); used the feasibility solution "
-                             f"({worse})")
+                notes.append(f"{plane_note.strip(' ()')}: the {objective} design failed "
+                             f"({msgs[-1]}); used the feasibility solution ({worse})")
             return sol, ver, wall
-        msgs.append(f"{obj}: solver {solver} status {sol.status!r} but verification failed: "
+        msgs.append(f"{obj}: solver {sol.solver} status {sol.status!r} but verification failed: "
                     f"{ver.summary()}")
 
     if sol.solver == "structured" and not sol.ok and "limit" in sol.status:

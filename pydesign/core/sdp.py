@@ -1,4 +1,5 @@
-"""A small structured barrier solver for the design LMIs (used by ``design``).
+"""A small structured interior-point solver for the design LMIs (used by
+``design`` and ``quantize``).
 
 General conic solvers spend their time on dense per-cone KKT blocks: an
 ``N x N`` LMI costs ``(N(N+1)/2)^2`` KKT entries, which is what makes the
@@ -16,19 +17,19 @@ Kronecker products of ``n x n`` matrices, formed by ONE matrix product per
 LMI (``n^4`` entries, no ``N^2 x N^2`` object), and the low-rank
 coordinates need ``N x r`` products only.
 
-Method: primal log-barrier path following (damped Newton, backtracking that
-keeps every LMI strictly positive definite, the barrier weight raised by
-``TAU_STEP``). Every iterate is strictly feasible by construction (a
+Every iterate of the solver is strictly feasible by construction (a
 Cholesky factorisation of each LMI succeeds), so a phase-I problem can stop
-as soon as the slack variable is negative, and an optimisation can stop at a
-prescribed duality-gap bound ``nu / tau`` (``nu`` = total LMI size). The
-results are still verified independently by the caller.
+as soon as the slack variable is negative. The results are still verified
+independently by the caller. (The primal log-barrier path following used
+before 2026-12-17 is gone: ``_newton`` / ``_value``, its Newton system,
+remain as the check of ``_hessian`` against finite differences.)
 
 ``Problem.solve_pd`` is a primal-dual interior-point method on the same
 structure (HKM direction: the Schur matrix ``<A_i, S^-1 A_j Z>`` is formed
 by the same products as the barrier Hessian with the dual ``Z`` on one
-side; optionally Mehrotra's second-order corrector), used for every phase of the design (phase I, min_gain, h2) and
-for the invariant-ellipsoid state bounds of ``quantize``. Its dual residual
+side; optionally Mehrotra's second-order corrector), used for every phase
+of the design (phase I, min_gain, h2) and for the invariant-ellipsoid state
+bounds of ``quantize``. Its dual residual
 has a rounding floor on badly scaled problems (``eps |Z| |A|``, with the
 design's ``P`` spread over 1e5), so the optimisation phases test the true
 gap ``<S, Z> + |rd' x|`` and stop when the objective stalls; the design's
@@ -43,7 +44,6 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.linalg as sla
 
-TAU_STEP = 10.0
 #: print the iterations (development aid)
 _DEBUG = False
 
@@ -271,72 +271,6 @@ class Problem:
     def nu(self) -> int:
         return sum(l.N for l in self.lmis)
 
-    # ---------------------------------------------------------------- solve
-    def solve(self, c, x0, tau0=1.0, stop=None, gap_tol=None, max_newton=300,
-              center_tol=1e-3, time_limit=600.0) -> Result:
-        # small dense kernels: one BLAS thread (a threaded BLAS on a shared
-        # machine was 60x slower for a 400 x 400 Cholesky)
-        from threadpoolctl import threadpool_limits
-
-        with threadpool_limits(limits=1, user_api="blas"):
-            return self._solve(c, x0, tau0, stop, gap_tol, max_newton, center_tol, time_limit)
-
-    def _solve(self, c, x0, tau0, stop, gap_tol, max_newton, center_tol, time_limit) -> Result:
-        """Minimise ``c'x`` from the strictly feasible ``x0`` by barrier path
-        following (``time_limit``: CPU seconds of this process).
-        following. ``stop(x) -> bool`` ends the run as soon as it is true (e.g.
-        a phase-I slack below zero); ``gap_tol(value) -> float`` is the
-        duality-gap bound ``nu/tau`` at which a centred point is accepted."""
-        t0 = time.perf_counter()
-        c0 = time.process_time()     # the cap is CPU time: wall time depends on the load
-        x = np.array(x0, dtype=float)
-        c = np.asarray(c, dtype=float)
-        tau = tau0
-        nu = self.nu()
-        it = 0
-        if self._value(x, c, tau) == np.inf:
-            return Result(None, "start point infeasible", 0, time.perf_counter() - t0)
-        while it < max_newton:
-            out = self._newton(x, c, tau)
-            if out is None:
-                return Result(None, "lost feasibility", it, time.perf_counter() - t0)
-            val, g, H = out
-            it += 1
-            d = np.diag(H)
-            reg = 1e-14 * max(1.0, float(np.max(np.abs(d))))
-            try:
-                cf = sla.cho_factor(H + reg * np.eye(self.nx), lower=True, check_finite=False)
-                dx = -sla.cho_solve(cf, g, check_finite=False)
-            except (np.linalg.LinAlgError, ValueError):
-                dx = -np.linalg.lstsq(H, g, rcond=None)[0]
-            lam2 = float(-g @ dx)
-            if _DEBUG: print(f"it {it} tau {tau:.3g} val {val:.6g} lam2 {lam2:.3g} obj {float(c @ x):.4g}")
-            # backtracking line search (Armijo) keeping strict feasibility
-            s = 1.0
-            while s > 1e-12:
-                xn = x + s * dx
-                vn = self._value(xn, c, tau)
-                if vn <= val - 0.25 * s * lam2:
-                    break
-                s *= 0.5
-            else:
-                xn = x
-            moved = xn is not x
-            x = xn
-            if stop is not None and stop(x):
-                return Result(x, "stopped", it, time.perf_counter() - t0, float(c @ x), nu / tau)
-            if time.process_time() - c0 > time_limit:
-                return Result(x, "time limit", it, time.perf_counter() - t0, float(c @ x), nu / tau)
-            if lam2 / 2.0 <= center_tol or not moved:
-                if gap_tol is not None and nu / tau <= gap_tol(float(c @ x)):
-                    return Result(x, "optimal", it, time.perf_counter() - t0, float(c @ x),
-                                  nu / tau)
-                if not moved and lam2 / 2.0 > center_tol:
-                    return Result(x, "stalled", it, time.perf_counter() - t0, float(c @ x),
-                                  nu / tau)
-                tau *= TAU_STEP
-        return Result(x, "iteration limit", it, time.perf_counter() - t0, float(c @ x), nu / tau)
-
     # ------------------------------------------------------- primal-dual
     def solve_pd(self, c, x0, tau0=1.0, stop=None, gap_tol=None, max_iter=100,
                  time_limit=600.0, res_tol=1e-4, true_gap=False,
@@ -353,7 +287,7 @@ class Problem:
         ``<A_i, S^-1 A_j Z>`` has the structure of the barrier Hessian (one
         matrix product per group pair), so an iteration costs about one
         barrier Newton step, and the weight is cut adaptively instead of by
-        a fixed ``TAU_STEP`` after each centring. Stops: ``stop(x)`` true
+        a fixed factor after each centring. Stops: ``stop(x)`` true
         (checked after every step: a phase I needs the primal only), or
         ``sum <S_j, Z_j> <= gap_tol(c'x)`` with the dual residual
         ``|c - A*(Z)| <= res_tol (1 + |c|)`` ("converged"; ``gap`` is then
