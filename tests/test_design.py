@@ -808,6 +808,13 @@ def test_structured_h2_matches_clarabel():
     # the bound holds for the achieved cost (Lyapunov solve from L alone)
     acc = dm.accuracy(sd, st.L * Ts, h2["W"], 1.0, st.bound)
     assert np.all(acc.cost <= acc.bound * (1 + 1e-6))
+    # aggregate "max" (epigraph variable t >= bound_k as 1 x 1 LMIs)
+    hm = dict(h2, aggregate="max")
+    st = dm.solve_region_structured(drifts, sd.model.C, wreg, 1e-6, "h2", h2=hm)
+    ref = dm.solve_region_lmi(drifts, sd.model.C, wreg, 1e-6, "h2", h2=hm)
+    assert st.ok and dm.verify_discrete(sd, zr, st.P, st.L * Ts).passed
+    m_st, m_ref = float(np.max(st.bound)), float(np.max(ref.bound))
+    assert m_ref / (1 + BACKOFF_H2) * 0.995 <= m_st <= m_ref * 1.005, (m_st, m_ref)
     # through design(): 10 states, structured, verified
     sd10 = discretize(rc_chain(seed=5, N=9, M=2))
     ev = np.concatenate([np.linalg.eigvals(a) for a in sd10.model.A])
