@@ -24,7 +24,7 @@ from pydesign.codegen import emit  # noqa: E402
 from pydesign.core import pipeline  # noqa: E402
 
 CASES = {
-    "fuser": ("fuser", {}), "fuser_fit": ("fuser_fit", {}), "fuser_identified": ("fuser_identified", {}),
+    "fuser": ("fuser", {}), "fuser_identified": ("fuser_identified", {}),
     "toy": ("toy", {}),
     "fuser-c32-shift": ("fuser", dict(coef_bits=32, realization="shift")),
     "fuser-c32-delta": ("fuser", dict(coef_bits=32, realization="delta")),
@@ -36,8 +36,7 @@ CASES = {
     "toy-c16": ("toy", dict(coef_bits=16)),
     "toy-c16-delta": ("toy", dict(coef_bits=16, realization="delta")),
     "toy-c32-shift": ("toy", dict(coef_bits=32, realization="shift")),
-    "fit-c16-shift": ("fuser_fit", dict(coef_bits=16, realization="shift")),
-    "fit-c32-shift": ("fuser_fit", dict(coef_bits=32, realization="shift")),
+    "fuser-c16-delta": ("fuser", dict(coef_bits=16, realization="delta")),
     "ident-c16-delta": ("fuser_identified", dict(coef_bits=16, realization="delta")),
     "fuser-c32-polytope": ("fuser", dict(coef_bits=32, realization="shift", state_bound="polytope")),
 }

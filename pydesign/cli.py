@@ -140,41 +140,63 @@ def cmd_demo(args) -> int:
     import numpy as np  # lazy: an interrupt during start-up stays one line
 
     from .verify import check
-    from .studies import data
+    from .studies import data, score
     from .codegen import emit
     from .core import pipeline
 
-    from .resources import example
+    from .resources import example, example_logs
 
-    # the shipped example is what `pydesign fit` makes from the public training logs
-    cfg = Path(args.config) if args.config else example("fuser_fit.toml")
-    trace = Path(args.data) if args.data else example("data/public_set3.csv")
+    # the shipped example is what `pydesign fit` makes from the public training
+    # logs, in the configuration `pydesign sweep --cpu` recommends (scripts/make_example.py)
+    cfg = Path(args.config) if args.config else example("fuser.toml")
+    traces = [Path(p) for p in args.data] if args.data else example_logs("public_set*.csv")
     out = Path(args.out)
     if not shutil.which(check.compiler()):  # before anything is written
         raise DesignError(f"no C compiler: {check.compiler()!r} not found; install gcc or clang, or set CC")
+    if not traces:
+        raise DesignError("no evaluation logs: give --data LOG.csv")
     result = pipeline.build(cfg)
+    logs = []
+    for trace in traces:  # every log is checked before anything is written
+        log = data.load_log(trace, [s.name for s in result.model.inputs], result.model.ambient_value)
+        _check_modes(result, log)
+        logs.append(log)
     emit.write(result, out, allow_uncertified=False)
     for line in _summary(result):
         print(line)
     print(f"generated  : {out}/ ({result.prefix}.h, {result.prefix}.c, pd_fixed.h, design.json)")
     rep = check.check(out, n_random=args.steps)
     print(f"bit-exact  : {rep.verdict}")
-    log = data.load_log(trace, [s.name for s in result.model.inputs], result.model.ambient_value)
-    _check_modes(result, log)
-    est_c, info = simulate(result, log, "c")
-    est_f, _ = simulate(result, log, "float")
-    dev = float(np.max(np.abs(est_c - est_f)))
-    print(f"trace      : {trace.name}, {len(est_c)} steps through the generated C; "
+    host = check.HostObserver(out)
+    q = result.quantized
+    runs, raws, dev, steps = [], [], 0.0, 0
+    for log in logs:
+        u, y = data.api_inputs(q, log)
+        est_q, _, _, _ = host.run(int(y[0]), log.mode, u, y)
+        est_c = np.ldexp(est_q.astype(float), -q.f_T)
+        est_f, _ = simulate(result, log, "float")
+        dev = max(dev, float(np.max(np.abs(est_c - est_f))))
+        steps += len(est_c)
+        if log.theta_true is not None:
+            runs.append((log.t, log.mode, est_c, log.theta_true))
+            raws.append((log.t, log.mode, log.y, log.theta_true))
+    names = ", ".join(p.name for p in traces) if len(traces) <= 2 else \
+        f"{len(traces)} logs ({traces[0].name} .. {traces[-1].name})"
+    print(f"trace      : {names}, {steps} steps through the generated C; "
           f"max |fixed - float| = {dev:.3g} degC (bound {result.certificate.estimate_error_bound:.3g})")
-    if log.theta_true is not None:
-        from .studies import score
-
-        sc = score.score_log(log.t, log.mode, est_c, log.theta_true)
-        raw = score.score_log(log.t, log.mode, log.y, log.theta_true)
-        print(f"accuracy   : RMS error vs thermocouple: estimate {sc['all']['rms']:.2f} degC, "
-              f"raw sensor {raw['all']['rms']:.2f} degC (all samples); after the first "
-              f"{sc['startup_s']:g} s: estimate {sc['after_startup']['rms']:.2f} degC, raw sensor "
-              f"{raw['after_startup']['rms']:.2f} degC")
+    if runs:
+        mn = result.model.mode_names
+        sc, raw = score.score_logs(runs, mn), score.score_logs(raws, mn)
+        a, r = sc["after_startup"], raw["after_startup"]
+        print(f"accuracy   : RMS error vs thermocouple after the first {sc['startup_s']:g} s of each log, "
+              f"pooled: estimate {a['rms']:.2f} degC, raw sensor {r['rms']:.2f} degC "
+              f"(x{r['rms'] / a['rms']:.1f}); all samples: estimate {sc['all']['rms']:.2f}, raw sensor "
+              f"{raw['all']['rms']:.2f} degC")
+        for nm, st in sc["per_mode"].items():
+            rs = raw["per_mode"][nm]["after_startup"]
+            print(f"  {nm:<9}: estimate RMS {st['after_startup']['rms']:5.2f} (mean "
+                  f"{st['after_startup']['mean']:+.2f}), raw sensor RMS {rs['rms']:5.2f} (mean "
+                  f"{rs['mean']:+.2f}) degC after start-up")
     return 0 if rep.ok else 1
 
 
@@ -269,9 +291,10 @@ def make_parser() -> argparse.ArgumentParser:
                    help="random steps to compare (default 100000)")
     c.set_defaults(fn=cmd_check)
     d = sub.add_parser("demo", help="the whole flow on the bundled fuser example")
-    d.add_argument("--config", help="design file (default: the bundled examples/fuser_fit.toml, "
+    d.add_argument("--config", help="design file (default: the bundled examples/fuser.toml, "
                    "made by `pydesign fit` from the public training logs)")
-    d.add_argument("--data", help="CSV log (default: the bundled examples/data/public_set3.csv)")
+    d.add_argument("--data", nargs="+", help="CSV logs to run and score (default: the bundled "
+                   "evaluation logs examples/data/public_set*.csv)")
     d.add_argument("--out", default="build/demo", help="output folder (default build/demo)")
     d.add_argument("--steps", type=_int_in(0, 100_000_000), default=100_000,
                    help="random steps of the bit-exact check (default 100000)")
@@ -328,18 +351,18 @@ def make_parser() -> argparse.ArgumentParser:
     pt = psub.add_parser("toy", help="section III-A: model-based vs model-free (Figs. 5, 8, 9)")
     pt.add_argument("--out", required=True, help="output folder: report.html, toy.csv")
     pt.add_argument("--seed", type=int, default=0, help="noise seed")
-    p1 = psub.add_parser("table1", help="Table I: multi-mode vs single-model observer on logs")
-    p1.add_argument("--train", nargs="+", help="identification logs (default: the bundled public_train_*.csv)")
+    p1 = psub.add_parser("table1", help="Table I: multi-mode vs single-model observer on logs, both "
+                                        "made by `pydesign fit`")
+    p1.add_argument("--train", nargs="+", help="training logs for fit (default: the bundled public_train_*.csv)")
     p1.add_argument("--eval", nargs="+", help="evaluation logs, scoring only (default: the bundled "
                     "public_set*.csv)")
-    p1.add_argument("--out", required=True, help="output folder: table1.csv, table1.json, report.html, ...")
-    p1.add_argument("--config", help="template design file (default: the bundled examples/fuser.toml)")
-    p1.add_argument("--sensor", choices=("gain", "lag"), default="gain",
-                    help="sensor model: lag with fitted DC gain, or the paper's unit-gain lag")
-    p1.add_argument("--region", default="default",
-                    help="default | template | auto (validation on the training logs) | c,ra,rb")
-    p1.add_argument("--objective", choices=("min_gain", "feasibility"), help="override the design objective")
-    p1.add_argument("--nodes", type=int, help="thermal nodes (default: the template's)")
+    p1.add_argument("--out", required=True, help="output folder: table1.csv, table1_modes.csv, table1.json, "
+                    "report.html, ...")
+    p1.add_argument("--config", help="fit's template design file (default: the bundled "
+                    "examples/fuser_template.toml, as for `pydesign fit`)")
+    p1.add_argument("--quick", action="store_true",
+                    help="fit with a reduced candidate grid (seconds per model instead of minutes; "
+                         "a smoke test, not the tool's best)")
     pa.set_defaults(fn=_cli_paper)
     return p
 

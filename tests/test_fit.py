@@ -192,7 +192,7 @@ def test_simulate_score_prints_after_startup_and_modes(tmp_path, capsys):
     from pydesign import cli
 
     data = ROOT / "examples" / "data" / "public_set1.csv"
-    rc = cli.main(["simulate", str(ROOT / "examples" / "fuser_fit.toml"), "--data", str(data),
+    rc = cli.main(["simulate", str(ROOT / "examples" / "fuser.toml"), "--data", str(data),
                    "--backend", "fixed", "--out", str(tmp_path / "e.csv"), "--score"])
     out = capsys.readouterr().out
     assert rc == 0

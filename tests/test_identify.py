@@ -349,9 +349,10 @@ EX = ROOT / "examples"
 
 
 def test_fuser_training_logs_fit():
-    """The bundled high-fidelity training logs with the fuser template: a
-    fast fit, an honest (not tiny) model error, a valid design file."""
-    tm, _ = spec.load(EX / "fuser.toml")
+    """The bundled high-fidelity training logs with the fuser template (fit's
+    default, roller / pressure / frame): a fast fit, an honest (not tiny)
+    model error, a valid design file."""
+    tm, _ = spec.load(EX / "fuser_template.toml")
     logs = [data.load_log(EX / "data" / f"public_train_{i}.csv") for i in (1, 2)]
     r = identify.identify(logs, tm)
     assert r.nodes == 3 and r.params["gain.lamp"] == 0.85

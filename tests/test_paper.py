@@ -108,7 +108,7 @@ def test_fit_sensor_recovers_lag_and_gain():
 @pytest.fixture(scope="module")
 def table(tmp_path_factory):
     work = tmp_path_factory.mktemp("table1")
-    res = paper.run_table1(TRAIN, EVAL2, work)
+    res = paper.run_table1(TRAIN, EVAL2, work, grid=paper.QUICK_GRID)   # fit, reduced grid
     paper.write_table1(res, work)
     return res, work
 
@@ -118,7 +118,7 @@ def test_table1_ratios_come_from_the_generated_c(table):
     assert [r["dataset"] for r in res.rows] == ["public_set1", "public_set2", "total"]
     assert res.bitexact
     fresh = {k: check.HostObserver(res.dirs[k]) for k in ("multi", "single")}
-    pooled = {"multi": [], "single": []}
+    pooled = {"multi": [], "single": [], "late": [], "mode": [], "raw": []}
     for path in EVAL2:
         lg = data.load_log(path)
         tr = res.traces[lg.name]
@@ -141,6 +141,13 @@ def test_table1_ratios_come_from_the_generated_c(table):
         assert row["rms_multi_after_startup"] == pytest.approx(_rms(em[late]), rel=1e-12)
         assert row["rms_sensor_after_startup"] == pytest.approx(_rms((lg.y - lg.theta_true)[late]),
                                                                 rel=1e-12)
+        assert row["rms_ratio_sensor_over_multi_after_startup"] == pytest.approx(
+            _rms((lg.y - lg.theta_true)[late]) / _rms(em[late]), rel=1e-12)
+        assert row["rms_ratio_sensor_over_single"] == pytest.approx(_rms(lg.y - lg.theta_true) / _rms(es),
+                                                                    rel=1e-12)
+        pooled["late"].append(late)
+        pooled["mode"].append(lg.mode)
+        pooled["raw"].append(lg.y - lg.theta_true)
         assert row["max_multi"] == pytest.approx(np.max(np.abs(em)), rel=1e-12)
         assert row["rms_sensor"] == pytest.approx(_rms(lg.y - lg.theta_true), rel=1e-12)
         fl = reference.run_float(res.results["multi"].quantized, lg.y[0], lg.mode, lg.u, lg.y,
@@ -151,10 +158,33 @@ def test_table1_ratios_come_from_the_generated_c(table):
     tot = res.rows[-1]                       # total: all evaluation samples pooled
     assert tot["sigma_ratio"] == pytest.approx(np.std(em) / np.std(es), rel=1e-12)
     assert tot["mean_ratio"] == pytest.approx(abs(np.mean(em)) / abs(np.mean(es)), rel=1e-12)
-    # the multi-mode observer beats the raw sensor on these logs
+    # per mode, pooled, after start-up: recomputed from the generated C's estimates
+    late, mode, raw = (np.concatenate(pooled[k]) for k in ("late", "mode", "raw"))
+    names = res.results["multi"].model.mode_names
+    assert [r["mode"] for r in res.mode_rows] == [names[k] for k in np.unique(mode)]
+    for r in res.mode_rows:
+        sel = (mode == names.index(r["mode"])) & late
+        assert r["samples_after_startup"] == int(sel.sum())
+        if not sel.any():                         # warm-up: only inside the start-up window
+            assert math.isnan(r["rms_multi_after_startup"])
+            continue
+        assert r["rms_multi_after_startup"] == pytest.approx(_rms(em[sel]), rel=1e-12)
+        assert r["rms_single_after_startup"] == pytest.approx(_rms(es[sel]), rel=1e-12)
+        assert r["rms_ratio_sensor_over_multi_after_startup"] == pytest.approx(_rms(raw[sel]) / _rms(em[sel]),
+                                                                              rel=1e-12)
+    # the multi-mode observer beats the raw sensor on these logs, after start-up too
     assert tot["rms_multi"] < 0.5 * tot["rms_sensor"]
-    assert res.results["multi"].model.n_modes == 5 and res.results["single"].model.n_modes == 1
-    assert res.results["multi"].design.region.label() == res.results["single"].design.region.label()
+    assert tot["rms_ratio_sensor_over_multi_after_startup"] > 2.0
+    # both observers are fit's: the multi-mode one on the template's modes, the
+    # single one with every mode merged into one; each is fit's winner
+    assert res.results["multi"].model.mode_names == ("warmup", "standby", "rotation", "feeding", "off")
+    assert res.results["single"].model.n_modes == 1
+    for key in ("multi", "single"):
+        fr = res.fits[key]
+        sp = spec.parse(res.toml[key])
+        assert sp.thermal is not None and sp.c.prefix == f"{key}_obs"
+        assert sp.region.c == pytest.approx(fr.winner.region["c"]) and sp.design.objective == fr.winner.objective
+        np.testing.assert_array_equal(res.results[key].quantized.coef, fr.result.quantized.coef)
 
 
 def test_table1_outputs(table):
@@ -164,15 +194,20 @@ def test_table1_outputs(table):
     assert tuple(rows[0]) == paper.CSV_COLUMNS == (
         "dataset", "sigma_ratio", "mean_ratio", "rms_sensor", "rms_modelfree", "rms_single",
         "rms_multi", "max_multi", "rms_fixed_vs_float", "rms_ratio_sensor_over_multi",
-        "rms_sensor_after_startup", "rms_modelfree_after_startup", "rms_single_after_startup",
-        "rms_multi_after_startup", "max_multi_after_startup")
+        "rms_ratio_sensor_over_single", "rms_sensor_after_startup", "rms_modelfree_after_startup",
+        "rms_single_after_startup", "rms_multi_after_startup", "max_multi_after_startup",
+        "rms_ratio_sensor_over_multi_after_startup", "rms_ratio_sensor_over_single_after_startup")
     assert [r[0] for r in rows[1:]] == ["public_set1", "public_set2", "total"]
     assert all(math.isfinite(float(x)) for r in rows[1:] for x in r[1:])
+    with open(work / "table1_modes.csv", newline="") as fh:
+        modes = list(csv.reader(fh))
+    assert tuple(modes[0]) == paper.MODE_COLUMNS and [r[0] for r in modes[1:]] == [r["mode"] for r in res.mode_rows]
     html = (work / "report.html").read_text()
-    assert "Table I" in html and "Figs. 15/16" in html and "MET" in html
+    assert "Table I" in html and "Figs. 15/16" in html and "MET" in html and "Per mode" in html
+    assert "every mode merged into one" in html
     for key in ("multi", "single"):
         text = (work / "models" / f"{key}.toml").read_text()
-        assert spec.parse(text).statespace is not None
+        assert spec.parse(text).thermal is not None
         assert (work / f"{key}_obs" / "design.json").is_file()
     # the design files reproduce the designs (same text -> same hash and gains)
     again = paper.run_design_text(res.toml["multi"], "multi.toml")
@@ -210,11 +245,8 @@ def test_cli_table1_errors(tmp_path):
     r = _run("paper", "table1", "--train", *TRAIN, "--eval", TRAIN[0], "--out", out)
     assert r.returncode == 2 and "both" in r.stderr
     r = _run("paper", "table1", "--train", *TRAIN, "--eval", EVAL2[0], "--out", out,
-             "--region", "x")
-    assert r.returncode == 2 and "--region" in r.stderr
-    r = _run("paper", "table1", "--train", *TRAIN, "--eval", EVAL2[0], "--out", out,
-             "--region", "0.5,-1,1")
-    assert r.returncode == 2 and "--region.ra" in r.stderr and len(r.stderr.splitlines()) == 1
+             "--config", ROOT / "examples" / "toy.toml")       # a template of another unit (Ts, modes)
+    assert r.returncode == 2 and "Ts = 0.02 s" in r.stderr and len(r.stderr.splitlines()) == 1
     r = _run("paper", "table1", "--train", "--eval", EVAL2[0], "--out", out)  # no --train: the bundled logs
     assert r.returncode == 2
     assert not out.exists()

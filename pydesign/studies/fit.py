@@ -437,13 +437,29 @@ def _progress(msg: str) -> None:
     print(f"fit: {msg}", file=sys.stderr, flush=True)
 
 
+def merged(template, logs) -> tuple:
+    """The template and logs with every mode merged into one: the paper's
+    single model (``paper table1``). One mode named ``MERGED_MODE`` without
+    overrides (the base parameters, every heater at its base gain) and
+    every log's mode ids set to 0; the logs were checked against the
+    original template first."""
+    tm = _paper._with(template, modes=[{"name": MERGED_MODE}])
+    return tm, [_paper._merged(lg) for lg in logs]
+
+
+MERGED_MODE = "single"
+
+
 def fit(train_paths: Sequence[str | Path], config: str | Path | None = None,
-        progress: Callable[[str], None] | None = _progress, grid: dict | None = None) -> FitResult:
+        progress: Callable[[str], None] | None = _progress, grid: dict | None = None,
+        merge_modes: bool = False) -> FitResult:
     """Run the whole fit (see the module doc); nothing is written here.
 
     grid : optional overrides of the candidate grid, keys ``nodes`` (list of
         N), ``overrides``, ``alpha_T``, ``fast_T``, ``struct_grid``,
         ``objectives``, ``disturbance`` (list of bool) -- for tests.
+    merge_modes : fit one model for all modes merged into one (:func:`merged`;
+        the single-model observer of ``paper table1``).
     """
     say = progress or (lambda m: None)
     t_start = time.perf_counter()
@@ -452,6 +468,8 @@ def fit(train_paths: Sequence[str | Path], config: str | Path | None = None,
     if template.thermal is None:
         raise DesignError(f"{config}: fit needs a [thermal] template")
     train = load_training(train_paths, template)
+    if merge_modes:
+        template, train = merged(template, train)
     Ts = template.Ts
     M = len(template.modes)
     mode_names = [m.name for m in template.modes]

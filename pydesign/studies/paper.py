@@ -10,35 +10,38 @@
     bit-exact integer model of its generated C (``reference.run_fixed``).
 
 ``pydesign paper table1 --train LOGS --eval LOGS --out DIR``
-    Identifies, from the training logs only, a multi-mode model and a
-    single-mode model (all modes merged into one), designs both observers
-    with the same region, emits and compiles their fixed-point C and runs
-    the *generated C* (one cffi call per log) on every evaluation log; the
-    paper's Table I ratios and RMS/max errors of the raw sensor, the
-    model-free compensator, both observers and fixed-vs-float, figures like
-    Figs. 14-16, ``DIR/table1.csv``, ``DIR/table1.json``, ``DIR/report.html``.
+    Makes, from the training logs only, a multi-mode observer and a
+    single-model observer (all modes merged into one), both with
+    ``pydesign fit`` (``studies/fit.py``), emits and compiles their
+    fixed-point C and runs the *generated C* (one cffi call per log) on
+    every evaluation log; the paper's Table I ratios and RMS/max errors of
+    the raw sensor, the model-free compensator, both observers and
+    fixed-vs-float, over all samples and after start-up, pooled and per
+    mode, with the RMS ratios raw sensor / observer; figures like Figs.
+    14-16, ``DIR/table1.csv``, ``DIR/table1_modes.csv``, ``DIR/table1.json``,
+    ``DIR/report.html``.
 
-How the Table I models are obtained (every choice from the training logs):
+How the Table I observers are obtained (every choice from the training logs):
 
-1. Sensor: thermocouple -> thermistor fit of ``T dy/dt = g dtheta - y`` (a
-   first-order lag with DC gain ``g``; ``--sensor lag`` forces the paper's
-   ``g = 1``). ``T`` and ``g`` are then fixed for everything below.
-2. Thermal network: ``identify.identify`` on the training logs with the
-   reading divided by ``g`` (deviation from ambient), sensor ``T`` fixed --
-   the multi-mode model with the template's per-mode overrides; the
-   single-mode model with one mode, base parameters only, on the logs with
-   every mode id set to 0, with the multi-mode ``N`` or, if the merged logs
-   cannot identify that many nodes, the largest smaller ``N`` they can.
-3. Both become ``[statespace]`` design files (the network's ``A_k``,
-   ``B_k`` with the sensor row scaled by ``g``), written to ``DIR/models``,
-   and run through the ordinary pipeline (same region, same objective).
-4. Model-free compensator: ``G2`` with the identified ``T`` (and ``1/g``),
-   Tustin-discretized; ``T0`` picked from a grid by RMS on the training logs.
+1. Multi-mode: ``fit`` with its defaults on the template (``--config``,
+   default fit's bundled 5-mode template): sensor lag and DC gain, node
+   count, surface layer, per-mode overrides, region and objective chosen by
+   validation on held-out blocks of the training logs.
+2. Single model: the same ``fit`` with every mode merged into one
+   (``fit.merged``: one mode with the base parameters, every log's mode ids
+   set to 0), its own validated structure and observer settings.
+3. Both design files (``[c] prefix`` multi_obs / single_obs) are written to
+   ``DIR/models`` and run through the ordinary pipeline.
+4. Model-free compensator: ``G2`` with the multi-mode fit's sensor ``T``
+   (and ``1/g``), Tustin-discretized; ``T0`` picked from a grid by RMS on
+   the training logs.
 
 Definitions: ``e = estimate - theta_true_c`` at every sample of a log
 (including the start-up transient); ``sigma`` its standard deviation,
 ``mean`` its mean; "total" = the same statistics over all evaluation
-samples pooled (not an average of the per-set ratios). Estimates follow the
+samples pooled (not an average of the per-set ratios); "after start-up"
+drops the first 60 s of each log (``score.py``); per mode = pooled over
+the evaluation logs by the logs' own mode ids. Estimates follow the
 trajectory convention of ``reference.py``: the observer's value at ``t_k``
 uses data up to ``t_{k-1}``; the model-free filter uses ``y`` up to ``t_k``.
 """
@@ -50,6 +53,7 @@ import hashlib
 import json
 import math
 import os
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -60,11 +64,8 @@ from scipy.optimize import least_squares
 from scipy.signal import lfilter, lfilter_zi
 
 from . import data as _data
-from . import identify as _identify
 from . import plant as _plant
 from . import score as _score
-from .toml_writer import value_exact as _tv
-from ..core import model as _model
 from ..core import pipeline as _pipeline
 from ..core import reference as _reference
 from ..core import spec as _spec
@@ -367,16 +368,18 @@ PAPER_TABLE1 = {"sigma_ratio": [0.964, 1.29, 0.598, 0.726, 0.744, 0.846, 0.846, 
 TARGETS = {"sigma_ratio": 0.75, "mean_ratio": 0.57, "sensor_over_multi": 2.0}
 CSV_COLUMNS = ("dataset", "sigma_ratio", "mean_ratio", "rms_sensor", "rms_modelfree", "rms_single",
                "rms_multi", "max_multi", "rms_fixed_vs_float", "rms_ratio_sensor_over_multi",
+               "rms_ratio_sensor_over_single",
                "rms_sensor_after_startup", "rms_modelfree_after_startup",
-               "rms_single_after_startup", "rms_multi_after_startup", "max_multi_after_startup")
+               "rms_single_after_startup", "rms_multi_after_startup", "max_multi_after_startup",
+               "rms_ratio_sensor_over_multi_after_startup", "rms_ratio_sensor_over_single_after_startup")
+#: table1_modes.csv: one row per mode, pooled over the evaluation logs
+MODE_COLUMNS = ("mode", "samples", "samples_after_startup",
+                "rms_sensor", "rms_modelfree", "rms_single", "rms_multi", "mean_multi",
+                "rms_ratio_sensor_over_multi",
+                "rms_sensor_after_startup", "rms_modelfree_after_startup", "rms_single_after_startup",
+                "rms_multi_after_startup", "mean_multi_after_startup",
+                "rms_ratio_sensor_over_multi_after_startup")
 
-#: Region and objective used by default: the best of ``select_region``'s
-#: grid (multi-mode RMS on public_train_1/2, ``--sensor gain``); see README.
-DEFAULT_REGION = {"type": "ellipse", "c": 0.78, "ra": 0.72, "rb": 0.78}
-DEFAULT_OBJECTIVE = "feasibility"
-#: select_region grid: guaranteed decay alpha = c - ra and fastest pole c + ra [rad/s]
-REGION_GRID = {"alpha": (0.02, 0.04, 0.06, 0.08), "fast": (0.6, 1.5, 3.0),
-               "objective": ("feasibility", "min_gain")}
 T0_GRID = (0.1, 0.2, 0.5, 1.0, 2.0)
 
 
@@ -445,64 +448,6 @@ def _with(sp, **updates):
     return _spec.Spec.model_validate(raw)
 
 
-def identify_models(train, template, sensor: str = "gain", nodes: int | None = None) -> dict:
-    """Sensor fit, then the multi- and single-mode networks (see module doc).
-    Returns dict(sensor=SensorFit, g, T, multi=IdentResult, single=IdentResult,
-    notes=[...])."""
-    if template.thermal is None:
-        raise DesignError("table1 needs a [thermal] template (--config)")
-    if sensor not in ("gain", "lag"):
-        raise DesignError(f"--sensor must be 'gain' or 'lag', not {sensor!r}")
-    sf = fit_sensor(train, template.Ts, template.sensor.T)
-    g, T = (sf.g, sf.T) if sensor == "gain" else (1.0, sf.T_unit)
-    tm = _with(template, sensor={"T": T})
-    logs = [_corrected(lg, g) for lg in train]
-    N = int(nodes or len(template.thermal.nodes))
-    multi = _identify.identify(logs, tm, nodes=N, fix=["T"])
-    st = _with(tm, modes=[{"name": "single"}])
-    merged = [_merged(lg) for lg in logs]
-    notes, single = [], None
-    for Ns in range(N, 0, -1):
-        try:
-            single = _identify.identify(merged, st, nodes=Ns, fix=["T"])
-            break
-        except DesignError as e:
-            notes.append(f"single-mode model: N = {Ns} refused by identify ({e})")
-    if single is None:
-        raise DesignError("the merged training logs identify no single-mode model with 1.."
-                          f"{N} nodes: {notes[-1]}")
-    return {"sensor": sf, "g": g, "T": T, "multi": multi, "single": single, "notes": notes}
-
-
-def statespace_toml(thermal_spec, g: float, region: dict, objective: str, prefix: str,
-                    name: str, header: Sequence[str] = ()) -> str:
-    """A ``[statespace]`` design file for the identified network with the
-    sensor DC gain ``g`` (``A[sensor, node 0] = g / T``); other sections
-    (sensor range, ambient, design, fixed point) from ``thermal_spec``."""
-    mdl = _model.build(thermal_spec)
-    N = len(thermal_spec.thermal.nodes)
-    A = mdl.A.copy()
-    A[:, N, 0] *= g
-    sp = thermal_spec
-    lines = [f"# {h}" for h in header]
-    lines += [f"name = {_tv(name)}", f"Ts = {_tv(sp.Ts)}", "", "[statespace]",
-              f"states = {_tv(list(mdl.state_names))}", f"C = {_tv(mdl.C.tolist())}",
-              f"estimate = {_tv(mdl.state_names[0])}",
-              "inputs = [" + ", ".join(_tv({"name": h.name, "unit": h.unit, "min": h.min,
-                                            "max": h.max, "frac_bits": h.frac_bits})
-                                       for h in sp.thermal.heaters) + "]"]
-    sections = {"sensor": {"min": sp.sensor.min, "max": sp.sensor.max},
-                "ambient": sp.ambient.model_dump(), "region": dict(region),
-                "design": {**sp.design.model_dump(), "objective": objective},
-                "fixed_point": sp.fixed_point.model_dump(), "c": {"prefix": prefix}}
-    for sec, d in sections.items():
-        lines += ["", f"[{sec}]"] + [f"{k} = {_tv(v)}" for k, v in d.items() if v is not None]
-    for k, nm in enumerate(mdl.mode_names):
-        lines += ["", "[[modes]]", f"name = {_tv(nm)}", f"A = {_tv(A[k].tolist())}",
-                  f"B = {_tv(mdl.B[k].tolist())}"]
-    return "\n".join(lines) + "\n"
-
-
 def run_design_text(text: str, source: str):
     """Parse a design file's text and run the pipeline (hash = sha256 of text)."""
     sp = _spec.parse(text, source)
@@ -519,58 +464,6 @@ def choose_T0(train, T: float, g: float, Ts: float, grid=T0_GRID) -> tuple[float
     return min(scores, key=scores.get), scores
 
 
-def _region_from(alpha: float, fast: float) -> dict:
-    c, ra = (alpha + fast) / 2, (fast - alpha) / 2
-    return {"type": "ellipse", "c": round(c, 6), "ra": round(ra, 6), "rb": round(c, 6)}
-
-
-def select_region(train, models: dict, grid=REGION_GRID) -> tuple[dict, str, list]:
-    """Validation on the training logs: for each (alpha, fast, objective) of
-    the grid design the multi-mode observer and score its float estimate's
-    RMS error on the training logs (pooled); infeasible points are skipped.
-    Returns (region, objective, [(region, objective, rms or None, note)])."""
-    scores = []
-    thermal = models["multi"].spec
-    for alpha in grid["alpha"]:
-        for fast in grid["fast"]:
-            for obj in grid["objective"]:
-                reg = _region_from(alpha, fast)
-                text = statespace_toml(thermal, models["g"], reg, obj, "multi_obs", "validation")
-                try:
-                    res = run_design_text(text, "validation")
-                except DesignError as e:
-                    scores.append((reg, obj, None, str(e)[:120]))
-                    continue
-                e = np.concatenate([_reference.run_float(res.quantized, lg.y[0], lg.mode, lg.u,
-                                                         lg.y, lg.ambient)[0] - lg.theta_true
-                                    for lg in train])
-                scores.append((reg, obj, _rms(e), ""))
-    ok = [s for s in scores if s[2] is not None]
-    if not ok:
-        raise DesignError("region selection: no region of the grid is feasible for the "
-                          "multi-mode model")
-    best = min(ok, key=lambda s: s[2])
-    return best[0], best[1], scores
-
-
-def _parse_region(region, template) -> tuple[dict, str | None]:
-    """--region: None/'default', 'template', 'auto' (returned as is) or 'c,ra,rb'."""
-    if region in (None, "default"):
-        return dict(DEFAULT_REGION), DEFAULT_OBJECTIVE
-    if isinstance(region, dict):
-        return dict(region), None
-    if region == "template":
-        return template.region.model_dump(), template.design.objective
-    if region == "auto":
-        return "auto", None
-    try:
-        c, ra, rb = (float(x) for x in str(region).split(","))
-    except ValueError:
-        raise DesignError(f"--region must be default, template, auto or c,ra,rb (an ellipse in "
-                          f"rad/s), not {region!r}") from None
-    return {"type": "ellipse", "c": c, "ra": ra, "rb": rb}, None
-
-
 # --------------------------------------------------------------------------
 # Table I: running and scoring
 
@@ -579,35 +472,43 @@ class Table1Result:
     """Everything the Table I report shows.
 
     rows : CSV rows (dicts with ``CSV_COLUMNS``), one per eval log + total.
+    mode_rows : per-mode rows (dicts with ``MODE_COLUMNS``), pooled over the
+        evaluation logs.
     stats : dataset -> estimator -> {mean, std, rms, max} [K].
+    scores : estimator -> ``score.score_logs`` of the pooled evaluation logs
+        (all samples / after start-up, per mode, after switches).
     traces : dataset -> arrays (t, mode, theta, y, multi, single, modelfree,
         multi_float, single_float) [degC] and multi_q / single_q (int64,
         Q(f_T), exactly what the generated C returned).
-    results : "multi"/"single" -> PipelineResult; dirs : -> generated C folder.
-    models : identify_models() output; region, objective; T0, T0_scores.
+    fits : "multi"/"single" -> ``fit.FitResult`` (the single one: every mode
+        merged into one); results : -> PipelineResult; dirs : -> generated C
+        folder; toml : -> design file text.
+    T, g : sensor lag [s] and DC gain of the multi-mode fit (model-free G2).
+    T0, T0_scores : model-free compensator choice on the training logs.
     targets : list of (name, value, op, target, ok).
     bitexact : generated C == reference.run_fixed on every eval sample.
     """
 
     rows: list
+    mode_rows: list
     stats: dict
+    scores: dict
     traces: dict
+    fits: dict
     results: dict
     dirs: dict
-    models: dict
-    region: dict
-    objective: str
+    toml: dict
+    T: float
+    g: float
     T0: float
     T0_scores: dict
     targets: list
     bitexact: bool
-    sensor_model: str
-    toml: dict
-    region_scores: list = field(default_factory=list)
     saturations: dict = field(default_factory=dict)
     notes: list = field(default_factory=list)
     timings: dict = field(default_factory=dict)
     train_names: tuple = ()
+    grid: str = "default"
 
 
 def _check_logs(logs, Ts: float, what: str) -> None:
@@ -625,21 +526,43 @@ def _stats(e: np.ndarray) -> dict:
             "max": float(np.max(np.abs(e)))}
 
 
+def _ratio(a: float, b: float) -> float:
+    return a / b if b > 0 else float("inf")
+
+
 def _row(name: str, st: dict, dff: np.ndarray, late: dict) -> dict:
     """One CSV row; ``late`` : estimator -> score.py statistics after start-up."""
     m, s = st["multi"], st["single"]
     return {"dataset": name,
-            "rms_ratio_sensor_over_multi": st["sensor"]["rms"] / m["rms"],
+            "rms_ratio_sensor_over_multi": _ratio(st["sensor"]["rms"], m["rms"]),
+            "rms_ratio_sensor_over_single": _ratio(st["sensor"]["rms"], s["rms"]),
             "rms_sensor_after_startup": late["sensor"]["rms"],
             "rms_modelfree_after_startup": late["modelfree"]["rms"],
             "rms_single_after_startup": late["single"]["rms"],
             "rms_multi_after_startup": late["multi"]["rms"],
             "max_multi_after_startup": late["multi"]["max"],
+            "rms_ratio_sensor_over_multi_after_startup": _ratio(late["sensor"]["rms"], late["multi"]["rms"]),
+            "rms_ratio_sensor_over_single_after_startup": _ratio(late["sensor"]["rms"],
+                                                                 late["single"]["rms"]),
             "sigma_ratio": m["std"] / s["std"] if s["std"] > 0 else float("inf"),
             "mean_ratio": abs(m["mean"]) / abs(s["mean"]) if s["mean"] != 0 else float("inf"),
             "rms_sensor": st["sensor"]["rms"], "rms_modelfree": st["modelfree"]["rms"],
             "rms_single": s["rms"], "rms_multi": m["rms"], "max_multi": m["max"],
             "rms_fixed_vs_float": _rms(dff)}
+
+
+def _mode_rows(scores: dict) -> list:
+    """Per-mode rows (``MODE_COLUMNS``) of the pooled evaluation scores."""
+    rows = []
+    for nm, sm in scores["sensor"]["per_mode"].items():
+        r = {"mode": nm, "samples": sm["all"]["n"], "samples_after_startup": sm["after_startup"]["n"]}
+        for part, suffix in (("all", ""), ("after_startup", "_after_startup")):
+            for k in ("sensor", "modelfree", "single", "multi"):
+                r[f"rms_{k}{suffix}"] = scores[k]["per_mode"][nm][part]["rms"]
+            r[f"mean_multi{suffix}"] = scores["multi"]["per_mode"][nm][part]["mean"]
+            r[f"rms_ratio_sensor_over_multi{suffix}"] = _ratio(r[f"rms_sensor{suffix}"], r[f"rms_multi{suffix}"])
+        rows.append(r)
+    return rows
 
 
 def _load(paths, template) -> list:
@@ -655,28 +578,60 @@ def _load(paths, template) -> list:
 
 
 def default_template() -> Path:
+    """The template of ``pydesign fit`` without --config (bundled)."""
     from ..resources import example
+    from .fit import DEFAULT_TEMPLATE
 
-    p = example("fuser.toml")
+    p = example(DEFAULT_TEMPLATE)
     if not p.is_file():
-        raise DesignError("no template: give --config TEMPLATE.toml (examples/fuser.toml not found)")
+        raise DesignError(f"no template: give --config TEMPLATE.toml (examples/{DEFAULT_TEMPLATE} not found)")
     return p
 
 
+def _with_prefix(text: str, prefix: str) -> str:
+    """A design file's text with its ``[c] prefix`` replaced (both observers
+    get their own C names)."""
+    out, sec, done = [], "", False
+    for line in text.splitlines():
+        t = line.strip()
+        if t.startswith("["):
+            sec = t.strip("[]").strip()
+        if sec == "c" and t.startswith("prefix") and "=" in t:
+            line, done = f'prefix = "{prefix}"', True
+        out.append(line)
+    if not done:
+        out += ["", "[c]", f'prefix = "{prefix}"']
+    return "\n".join(out) + "\n"
+
+
+#: ``--quick``: a reduced candidate grid of ``fit`` (seconds instead of
+#: minutes per model; for smoke tests -- the default grid is fit's own)
+QUICK_GRID = {"nodes": [1, 2], "overrides": ["loss0"], "layer": [False], "struct_grid": [(0.2, 8.0)],
+              "alpha_T": [0.2], "fast_T": [8.0], "disturbance": [False], "objectives": ["h2"],
+              "noise_scales": [1.0]}
+
+
 def run_table1(train_paths, eval_paths, work: str | Path, config: str | Path | None = None,
-               sensor: str = "gain", region=None, objective: str | None = None,
-               nodes: int | None = None) -> Table1Result:
-    """Identify, design, emit the C into ``work/<prefix>``, run the generated
-    C on every eval log and score (see module doc). ``region``: None
-    (DEFAULT_REGION), "template", "auto" (``select_region``), "c,ra,rb" or
-    a region dict; ``objective`` overrides the design objective."""
+               grid: dict | None = None, progress=None) -> Table1Result:
+    """Fit both observers on the training logs (``pydesign fit``: the
+    multi-mode one with fit's defaults, the single-model one with every mode
+    merged into one), emit the C into ``work/<prefix>``, run the generated C
+    on every eval log and score (see module doc).
+
+    config : fit's template (default: fit's bundled 5-mode template).
+    grid : fit's candidate grid overrides (``fit.fit(grid=...)``; None = fit's
+        own grid; :data:`QUICK_GRID` for smoke tests).
+    progress : callable(str) or None, fit's progress lines.
+    """
     from ..verify import check as _check
     from ..codegen import emit as _emit
+    from . import fit as _fit
 
     work = Path(work)
     t_start = time.perf_counter()
     timings = {}
-    template, _ = _spec.load(config or default_template())
+    cfg = Path(config) if config else default_template()
+    template, _ = _spec.load(cfg)
     if template.thermal is None:
         raise DesignError("table1 needs a [thermal] template (--config)")
     if not train_paths or not eval_paths:
@@ -693,43 +648,27 @@ def run_table1(train_paths, eval_paths, work: str | Path, config: str | Path | N
             raise DesignError(f"{lg.name}: mode id {int(lg.mode.max())} not in the template "
                               f"(0..{M - 1})")
 
-    reg, obj = _parse_region(region, template)
-    if reg != "auto":
-        from ..core.regions import region_from_dict
-
-        region_from_dict(reg, where="--region")   # one-line DesignError on bad values
-    t0 = time.perf_counter()
-    models = identify_models(train, template, sensor, nodes)
-    timings["identify_s"] = time.perf_counter() - t0
-    region_scores = []
-    if reg == "auto":
-        t0 = time.perf_counter()
-        reg, obj, region_scores = select_region(train, models)
-        timings["select_region_s"] = time.perf_counter() - t0
-    obj = objective or obj or template.design.objective
-
-    g, T = models["g"], models["T"]
-    results, dirs, toml, hosts, sats = {}, {}, {}, {}, {}
-    t0 = time.perf_counter()
+    fits, results, dirs, toml, hosts, sats = {}, {}, {}, {}, {}, {}
     for key in ("multi", "single"):
-        ir = models[key]
+        t0 = time.perf_counter()
+        say = (lambda m, k=key: progress(f"{k}: {m}")) if progress else None
+        g = grid
+        if grid is not None and key == "single" and "overrides" in grid:
+            g = {**grid, "overrides": ["template"]}   # one mode: no per-mode overrides to choose
+        fr = _fit.fit(train_paths, config=cfg, progress=say, grid=g, merge_modes=key == "single")
+        timings[f"fit_{key}_s"] = time.perf_counter() - t0
         prefix = f"{key}_obs"
-        nm = ir.nodes
-        title = (f"table1 {key}-mode model, {nm} nodes + sensor" if key == "multi"
-                 else f"table1 single-mode model, {nm} nodes + sensor")
-        header = [f"Table I ({key}): identified by pydesign paper table1 from "
-                  f"{', '.join(lg.name for lg in train)}.",
-                  f"Sensor: T dy/dt = g dtheta - y with T = {T:.6g} s, g = {g:.6g} "
-                  f"({'fitted DC gain' if sensor == 'gain' else 'unit DC gain, paper eq. 5'}).",
-                  "Open-loop fit RMS [K] per log (theta, y): "
-                  + ", ".join(f"{k} {v['theta']:.3f}/{v['y']:.3f}" for k, v in ir.rms_per_log.items())]
-        text = statespace_toml(ir.spec, g, reg, obj, prefix, title, header)
+        what = "multi-mode" if key == "multi" else "single-model (every mode merged into one)"
+        text = (f"# Table I ({what} observer): made by pydesign fit"
+                f"{' with every mode merged into one' if key == 'single' else ''}, C prefix {prefix}.\n"
+                + _with_prefix(fr.text, prefix))
+        fits[key] = fr
         toml[key] = text
         results[key] = run_design_text(text, f"{key}.toml")
         dirs[key] = _emit.write(results[key], work / prefix, allow_uncertified=False)
         hosts[key] = _check.HostObserver(dirs[key])
-    timings["design_emit_build_s"] = time.perf_counter() - t0
 
+    g, T = fits["multi"].sensor["gain"], fits["multi"].sensor["T_s"]
     T0, T0_scores = choose_T0(train, T, g, template.Ts)
     t0 = time.perf_counter()
     stats, traces, rows = {}, {}, []
@@ -762,7 +701,7 @@ def run_table1(train_paths, eval_paths, work: str | Path, config: str | Path | N
         late = {}
         for k in pool:
             pool[k].append(errs[k])
-            run = (lg.t, lg.mode, errs[k], np.zeros_like(errs[k]))
+            run = (lg.t, lg.mode, errs[k], np.zeros_like(errs[k]))   # scored on the log's own modes
             pool_runs[k].append(run)
             late[k] = _score.score_logs([run])["after_startup"]
         pool_dff.append(dff)
@@ -771,7 +710,7 @@ def run_table1(train_paths, eval_paths, work: str | Path, config: str | Path | N
         rows.append(_row(lg.name, st, dff, late))
     st = {k: _stats(np.concatenate(v)) for k, v in pool.items()}
     stats["total"] = st
-    mnames = results["multi"].model.mode_names
+    mnames = [m.name for m in template.modes]
     scores = {k: _score.score_logs(v, mnames) for k, v in pool_runs.items()}
     rows.append(_row("total", st, np.concatenate(pool_dff),
                      {k: v["after_startup"] for k, v in scores.items()}))
@@ -783,17 +722,19 @@ def run_table1(train_paths, eval_paths, work: str | Path, config: str | Path | N
                 TARGETS["sigma_ratio"], tot["sigma_ratio"] <= TARGETS["sigma_ratio"]),
                ("total mean ratio |e_m|/|e_s|", tot["mean_ratio"], "<=", TARGETS["mean_ratio"],
                 tot["mean_ratio"] <= TARGETS["mean_ratio"]),
-               ("total RMS raw sensor / RMS multi-mode", tot["rms_sensor"] / tot["rms_multi"], ">=",
+               ("total RMS raw sensor / RMS multi-mode", tot["rms_ratio_sensor_over_multi"], ">=",
                 TARGETS["sensor_over_multi"],
-                tot["rms_sensor"] / tot["rms_multi"] >= TARGETS["sensor_over_multi"])]
-    notes = list(models["notes"])
+                tot["rms_ratio_sensor_over_multi"] >= TARGETS["sensor_over_multi"])]
+    notes = []
     for key in ("multi", "single"):
+        notes += [f"{key} fit: {n}" for n in fits[key].notes]
         notes += [f"{key} design warning: {w}" for w in results[key].design.warnings]
-    return Table1Result(rows=rows, stats=stats, traces=traces, results=results, dirs=dirs,
-                        models=models, region=reg, objective=obj, T0=T0, T0_scores=T0_scores,
-                        targets=targets, bitexact=bitexact, sensor_model=sensor, toml=toml,
-                        region_scores=region_scores, saturations=sats, notes=notes,
-                        timings=timings, train_names=tuple(lg.name for lg in train))
+    return Table1Result(rows=rows, mode_rows=_mode_rows(scores), stats=stats, scores=scores,
+                        traces=traces, fits=fits, results=results, dirs=dirs, toml=toml, T=T, g=g,
+                        T0=T0, T0_scores=T0_scores, targets=targets, bitexact=bitexact,
+                        saturations=sats, notes=notes, timings=timings,
+                        train_names=tuple(lg.name for lg in train),
+                        grid="default" if grid is None else "reduced")
 
 
 # --------------------------------------------------------------------------
@@ -807,36 +748,41 @@ def write_csv(res: Table1Result, path: Path) -> None:
             w.writerow([r["dataset"]] + [f"{r[c]:.6g}" for c in CSV_COLUMNS[1:]])
 
 
+def write_mode_csv(res: Table1Result, path: Path) -> None:
+    with open(path, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(MODE_COLUMNS)
+        for r in res.mode_rows:
+            w.writerow([r["mode"]] + [r[c] if isinstance(r[c], int) else f"{r[c]:.6g}"
+                                      for c in MODE_COLUMNS[1:]])
+
+
 def _jsonable(res: Table1Result) -> dict:
-    sf = res.models["sensor"]
-    ident = {}
-    for key in ("multi", "single"):
-        ir = res.models[key]
-        ident[key] = {"nodes": ir.nodes, "params": ir.params, "rel_std": ir.rel_std,
-                      "rms_per_log": ir.rms_per_log, "rms_per_mode": ir.rms_per_mode,
-                      "messages": list(ir.messages)}
-    des = {}
-    for key, r in res.results.items():
-        des[key] = {"modes": list(r.model.mode_names), "states": list(r.model.state_names),
-                    "rho": r.design.rho, "certified": bool(r.certificate.certified),
-                    "rho_hat": float(r.certificate.rho_hat),
-                    "estimate_error_bound_degC": float(r.certificate.estimate_error_bound),
-                    "gains": r.design.L[:, :, 0].tolist(), "folder": r.prefix,
-                    "warnings": list(r.design.warnings)}
-    return {"format": "pydesign-table1/1",
+    fits = {}
+    for key, fr in res.fits.items():
+        r = res.results[key]
+        fits[key] = {"winner": fr.winner.label(), "validation_rms_K": fr.winner.score,
+                     "sensor": fr.sensor, "nodes": fr.winner.nodes,
+                     "modes": list(r.model.mode_names), "states": list(r.model.state_names),
+                     "region": r.design.region.label(), "objective": fr.winner.objective,
+                     "rho": r.design.rho, "certified": bool(r.certificate.certified),
+                     "rho_hat": float(r.certificate.rho_hat),
+                     "estimate_error_bound_degC": float(r.certificate.estimate_error_bound),
+                     "folder": f"{key}_obs", "warnings": list(r.design.warnings),
+                     "timings_s": fr.timings}
+    return {"format": "pydesign-table1/2",
             "definition": "e = estimate - theta_true_c at every sample; sigma = std(e), mean = "
-                          "mean(e); 'total' pools all evaluation samples",
-            "columns": list(CSV_COLUMNS), "rows": res.rows, "stats": res.stats,
+                          "mean(e); 'total' pools all evaluation samples; 'after_startup' drops the "
+                          "first 60 s of each log; per mode: pooled over the evaluation logs",
+            "columns": list(CSV_COLUMNS), "rows": res.rows,
+            "mode_columns": list(MODE_COLUMNS), "mode_rows": res.mode_rows,
+            "stats": res.stats, "scores": res.scores,
             "targets": [{"name": n, "value": v, "op": op, "target": t, "ok": bool(ok)}
                         for n, v, op, t, ok in res.targets],
-            "paper_table1": PAPER_TABLE1, "train": list(res.train_names),
-            "sensor": {"model": res.sensor_model, "T_s": res.models["T"], "g": res.models["g"],
-                       "fit": dataclasses.asdict(sf)},
+            "paper_table1": PAPER_TABLE1, "train": list(res.train_names), "fit_grid": res.grid,
+            "sensor": {"T_s": res.T, "g": res.g},
             "modelfree": {"T0_s": res.T0, "T0_scores_train_rms": res.T0_scores},
-            "region": res.region, "objective": res.objective,
-            "region_selection": [{"region": r, "objective": o, "train_rms": v, "note": n}
-                                 for r, o, v, n in res.region_scores],
-            "identification": ident, "designs": des, "bitexact_c_vs_integer_model": res.bitexact,
+            "fits": fits, "bitexact_c_vs_integer_model": res.bitexact,
             "notes": res.notes, "timings_s": res.timings}
 
 
@@ -970,55 +916,63 @@ def table1_report(res: Table1Result) -> str:
              f"{tot['rms_sensor_after_startup'] / tot['rms_multi_after_startup']:.2f}), model-free "
              f"{tot['rms_modelfree_after_startup']:.2f} K, single model "
              f"{tot['rms_single_after_startup']:.2f} K.")
+    rep.heading("All samples and after start-up: RMS error and ratio raw sensor / observer [K]")
+    rep.table(["data set", "RMS sensor", "RMS single", "RMS multi", "sensor/single", "sensor/multi",
+               "RMS sensor (after start-up)", "RMS model-free (after)", "RMS single (after)",
+               "RMS multi (after)", "sensor/single (after)", "sensor/multi (after)"],
+              [[r["dataset"], r["rms_sensor"], r["rms_single"], r["rms_multi"],
+                r["rms_ratio_sensor_over_single"], r["rms_ratio_sensor_over_multi"],
+                r["rms_sensor_after_startup"], r["rms_modelfree_after_startup"],
+                r["rms_single_after_startup"], r["rms_multi_after_startup"],
+                r["rms_ratio_sensor_over_single_after_startup"],
+                r["rms_ratio_sensor_over_multi_after_startup"]] for r in res.rows], fmt="{:.3g}")
+    rep.heading("Per mode, pooled over the evaluation logs [K]")
+    rep.table(["mode", "samples", "RMS sensor", "RMS model-free", "RMS single", "RMS multi",
+               "mean multi", "sensor/multi", "RMS sensor (after start-up)", "RMS model-free (after)",
+               "RMS single (after)", "RMS multi (after)", "mean multi (after)", "sensor/multi (after)"],
+              [[r["mode"], str(r["samples"]), r["rms_sensor"], r["rms_modelfree"], r["rms_single"],
+                r["rms_multi"], r["mean_multi"], r["rms_ratio_sensor_over_multi"],
+                r["rms_sensor_after_startup"], r["rms_modelfree_after_startup"],
+                r["rms_single_after_startup"], r["rms_multi_after_startup"],
+                r["mean_multi_after_startup"], r["rms_ratio_sensor_over_multi_after_startup"]]
+               for r in res.mode_rows], fmt="{:.3g}")
+    sw = res.scores["multi"]["switches"]
+    if sw["count"]:
+        rep.text(f"Multi-mode observer within {res.scores['multi']['switch_window_s']:g} s after the "
+                 f"{sw['count']} mode switches (after start-up): worst |e| {sw['worst_abs']:.2f} K, "
+                 f"mean e {sw['mean_of_means']:+.3f} K (worst |mean| {sw['worst_abs_mean']:.2f} K).")
     rep.figure(_fig_bars(res, plt), "Figs. 15/16: mean and standard deviation of the estimation "
                                     "error per data set (same axis)")
     rep.figure(_fig_rms(res, plt), "RMS error per data set and estimator (log scale)")
 
-    rep.heading("How the models were obtained (training logs only)")
-    sf = res.models["sensor"]
-    rep.text(f"Sensor (thermocouple -> thermistor on the training logs): paper eq. 5 with unit DC "
-             f"gain fits with T = {sf.T_unit:.3f} s, residual RMS {sf.rms_unit:.3f} K; with a DC gain, "
-             f"T = {sf.T:.3f} s, g = {sf.g:.4f}, residual RMS {sf.rms:.3f} K. Used: "
-             + (f"the DC-gain model (--sensor gain), T = {res.models['T']:.3f} s, g = "
-                f"{res.models['g']:.4f}" if res.sensor_model == "gain" else
-                f"the paper's unit-gain lag (--sensor lag), T = {res.models['T']:.3f} s")
-             + ". The thermal networks are fitted with this sensor fixed (reading divided by g).")
+    rep.heading("How the observers were obtained (training logs only)")
+    rep.text("Both observers are made by pydesign fit on the training logs"
+             + (" (with a reduced candidate grid, --quick)" if res.grid != "default" else "")
+             + ": the multi-mode one with fit's defaults, the single-model one with every mode "
+               "merged into one (one mode, base parameters, mode ids set to 0). Structure, sensor "
+               "DC gain, region and objective are chosen by fit's validation on held-out blocks of "
+               "the training logs; the evaluation logs are only scored.")
     for key in ("multi", "single"):
-        ir = res.models[key]
+        fr = res.fits[key]
         r = res.results[key]
-        rep.heading(f"{key}-mode model: N = {ir.nodes} nodes, {r.model.n_modes} mode(s)", 3)
-        for m in ir.messages:
-            rep.text(m)
+        rep.heading(f"{key}: {fr.winner.label()}", 3)
+        s = fr.sensor
+        rep.text(f"Sensor: T = {s['T_s']:.4g} s, DC gain {s['gain']:.4g} ({s['model']}); validation RMS "
+                 f"{fr.winner.score:.3f} K (after start-up, held-out folds).")
         rep.table(["log", "theta RMS [K]", "y RMS [K]"],
-                  [[k, v["theta"], v["y"]] for k, v in ir.rms_per_log.items()], fmt="{:.3f}")
-        rep.table(["parameter", "value", "rel. std"],
-                  [[k, v, f"{ir.rel_std[k]:.2%}" if k in ir.rel_std else
-                    ("pruned" if k in ir.pruned else "fixed")] for k, v in ir.params.items()],
-                  fmt="{:.5g}")
+                  [[k, v["theta"], v["y"]] for k, v in fr.ident.rms_per_log.items()], fmt="{:.3f}")
         d, c = r.design, r.certificate
-        rep.text(f"Observer {r.prefix}: region {d.region.label()}, objective {res.objective}, "
-                 f"{d.method} design, rho = {d.rho:.6f} per step, certificate "
-                 f"{'CERTIFIED' if c.certified else 'NOT CERTIFIED'} (rho_hat = {c.rho_hat:.6f}), "
-                 f"fixed-vs-float bound {c.estimate_error_bound:.3g} K; C in {r.prefix}/, design "
-                 f"file models/{key}.toml.")
+        rep.text(f"Observer {r.prefix}: states {', '.join(r.model.state_names)}; region "
+                 f"{d.region.label()}, objective {fr.winner.objective}, {d.method} design, rho = "
+                 f"{d.rho:.6f} per step, certificate {'CERTIFIED' if c.certified else 'NOT CERTIFIED'} "
+                 f"(rho_hat = {c.rho_hat:.6f}), fixed-vs-float bound {c.estimate_error_bound:.3g} K; C in "
+                 f"{r.prefix}/, design file models/{key}.toml.")
     for n in res.notes:
         rep.text(n)
-    rep.text(f"Model-free compensator: G2(s) = (T s + 1)/(T0 s + 1) with T = {res.models['T']:.3f} s "
-             f"(and 1/g), Tustin-discretized, using y up to the current sample; T0 = {res.T0:g} s, "
-             f"the best on the training logs of " + ", ".join(f"{k:g} s: {v:.2f} K"
-                                                              for k, v in res.T0_scores.items())
-             + " (RMS).")
-    if res.region_scores:
-        rep.text("Region and objective chosen by validation on the training logs (float "
-                 "multi-mode observer, pooled RMS vs thermocouple; the models are fitted on the "
-                 "same logs: one training log alone cannot identify the 3-node network):")
-        rep.table(["region", "objective", "train RMS [K]", "note"],
-                  [[f"ellipse c={r['c']:g} ra={r['ra']:g} rb={r['rb']:g}", o,
-                    "-" if v is None else f"{v:.3f}", n] for r, o, v, n in res.region_scores])
-    else:
-        rep.text(f"Region {res.region} and objective {res.objective}"
-                 + (" are the defaults, chosen by `--region auto` (validation on the training "
-                    "logs, see README)." if res.region == DEFAULT_REGION else " as given."))
+    rep.text(f"Model-free compensator: G2(s) = (T s + 1)/(T0 s + 1) with the multi-mode fit's sensor "
+             f"T = {res.T:.3f} s (and 1/g, g = {res.g:.4f}), Tustin-discretized, using y up to the "
+             f"current sample; T0 = {res.T0:g} s, the best on the training logs of "
+             + ", ".join(f"{k:g} s: {v:.2f} K" for k, v in res.T0_scores.items()) + " (RMS).")
 
     rep.heading("Fig. 14: estimates vs truth per data set")
     for name in res.traces:
@@ -1032,6 +986,7 @@ def table1_report(res: Table1Result) -> str:
 def write_table1(res: Table1Result, folder: Path) -> None:
     folder = Path(folder)
     write_csv(res, folder / "table1.csv")
+    write_mode_csv(res, folder / "table1_modes.csv")
     (folder / "table1.json").write_text(json.dumps(_jsonable(res), indent=1, default=float) + "\n")
     (folder / "models").mkdir(exist_ok=True)
     for key, text in res.toml.items():
@@ -1039,13 +994,36 @@ def write_table1(res: Table1Result, folder: Path) -> None:
     (folder / "report.html").write_text(table1_report(res), encoding="utf-8")
 
 
+#: summary_lines: (heading, key) of the printed columns; "/" = RMS ratio raw sensor / observer
+_SUMMARY = (("sigma_m/s", "sigma_ratio"), ("|mean|m/s", "mean_ratio"), ("sensor", "rms_sensor"),
+            ("modelfree", "rms_modelfree"), ("single", "rms_single"), ("multi", "rms_multi"),
+            ("sens/multi", "rms_ratio_sensor_over_multi"), ("| sensor", "rms_sensor_after_startup"),
+            ("modelfree", "rms_modelfree_after_startup"), ("single", "rms_single_after_startup"),
+            ("multi", "rms_multi_after_startup"), ("sens/single", "rms_ratio_sensor_over_single_after_startup"),
+            ("sens/multi", "rms_ratio_sensor_over_multi_after_startup"))
+
+
 def summary_lines(res: Table1Result) -> list:
-    w = {c: max(11, len(c) + 1) for c in CSV_COLUMNS[1:]}
-    lines = [f"{'dataset':<14}" + "".join(f"{c:>{w[c]}}" for c in CSV_COLUMNS[1:])]
+    """The console table: per data set and pooled, RMS [K] over all samples,
+    then after start-up (after the '|'), and the RMS ratios raw sensor /
+    observer; then per mode (pooled) and the targets."""
+    w = {k: max(9, len(h) + 1) for h, k in _SUMMARY}
+    lines = [f"{'':<14}{'RMS error [K], all samples':<{sum(w[k] for _, k in _SUMMARY[:7])}}"
+             f"| after the first 60 s of each log",
+             f"{'dataset':<14}" + "".join(f"{h:>{w[k]}}" for h, k in _SUMMARY)]
     for r in res.rows:
-        lines.append(f"{r['dataset']:<14}" + "".join(f"{r[c]:>{w[c]}.4g}" for c in CSV_COLUMNS[1:]))
+        lines.append(f"{r['dataset']:<14}" + "".join(f"{r[k]:>{w[k]}.4g}" for _, k in _SUMMARY))
+    lines.append("per mode (pooled), after start-up: RMS sensor / model-free / single / multi [K], "
+                 "mean multi [K], ratio sensor / multi")
+    for r in res.mode_rows:
+        lines.append(f"  {r['mode']:<12}{r['rms_sensor_after_startup']:>8.3f}"
+                     f"{r['rms_modelfree_after_startup']:>8.3f}{r['rms_single_after_startup']:>8.3f}"
+                     f"{r['rms_multi_after_startup']:>8.3f}{r['mean_multi_after_startup']:>+8.3f}"
+                     f"{r['rms_ratio_sensor_over_multi_after_startup']:>8.2f}")
     for nm, v, op, t, ok in res.targets:
         lines.append(f"target {'MET   ' if ok else 'MISSED'}: {nm} = {v:.3f} ({op} {t:g})")
+    for key in ("multi", "single"):
+        lines.append(f"{key}: {res.fits[key].winner.label()}")
     lines.append(f"generated C == integer model on every eval sample: {res.bitexact}; "
                  f"time {res.timings.get('total_s', 0):.1f} s")
     return lines
@@ -1060,6 +1038,10 @@ def _check_out(out: Path, markers: Sequence[str]) -> None:
         raise DesignError(f"{out} exists and is not a previous paper output; refusing to replace it")
 
 
+def _progress(msg: str) -> None:
+    print(f"table1: {msg}", file=sys.stderr, flush=True)
+
+
 def _plain_mode(folder: Path) -> None:
     """mkdtemp makes 0700; an output folder is an ordinary folder."""
     mask = os.umask(0)
@@ -1069,8 +1051,7 @@ def _plain_mode(folder: Path) -> None:
 
 def cli_paper(args) -> int:
     """``pydesign paper toy --out DIR`` / ``pydesign paper table1 --train
-    LOGS --eval LOGS --out DIR [--config T.toml] [--sensor gain|lag]
-    [--region default|template|auto|c,ra,rb] [--objective ...] [--nodes N]``."""
+    LOGS --eval LOGS --out DIR [--config TEMPLATE.toml] [--quick]``."""
     out = Path(args.out)
     if args.paper_cmd == "toy":
         _check_out(out, ("toy.csv",))
@@ -1087,10 +1068,11 @@ def cli_paper(args) -> int:
     _check_out(out, ("table1.csv",))
     with atomic_dir(out) as tmp:
         _plain_mode(tmp)
-        res = run_table1(args.train, args.eval, tmp, config=args.config, sensor=args.sensor,
-                         region=args.region, objective=args.objective, nodes=args.nodes)
+        res = run_table1(args.train, args.eval, tmp, config=args.config,
+                         grid=QUICK_GRID if args.quick else None, progress=_progress)
         write_table1(res, tmp)
     for line in summary_lines(res):
         print(line)
-    print(f"wrote: {out}/table1.csv, table1.json, report.html, models/, multi_obs/, single_obs/")
+    print(f"wrote: {out}/table1.csv, table1_modes.csv, table1.json, report.html, models/, multi_obs/, "
+          f"single_obs/")
     return 0

@@ -97,8 +97,11 @@ def design_group(spec_text: str, spec_name: str, speed: float) -> Group:
         mdl = _model.build(sp)
         sampled = _discretize.discretize(mdl)
         d = sp.design
+        # every [design] setting, as generate uses it (the "h2" noise levels too)
         des = _design.design(sampled, _regions.region_from_dict(sp.region.model_dump()), method=d.method,
-                             objective=d.objective, margin=d.margin, solver=d.solver)
+                             objective=d.objective, margin=d.margin, solver=d.solver,
+                             process_noise=d.process_noise, sensor_noise=d.sensor_noise,
+                             h2_aggregate=d.h2_aggregate)
     except DesignError as e:
         return Group(speed, label, False, error=str(e), seconds=time.perf_counter() - t0)
     bound = _quantize.state_bounds(sampled, des, sp.fixed_point.state_bound)
