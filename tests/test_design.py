@@ -528,20 +528,20 @@ def test_h2_needs_noise_and_right_length(rc):
 
 
 def test_h2_spec_fields():
-    from pathlib import Path
+    from pydesign.core import model as _model, pipeline, spec as _spec
 
-    from pydesign.core import pipeline, spec as _spec
+    import example_text as ex
 
-    text = (Path(__file__).parent.parent / "examples" / "fuser.toml").read_text()
-    bad = text.replace('objective = "min_gain"', 'objective = "h2"')
+    h2 = ex.set_key(ex.FUSER, "design", "objective", '"h2"')     # the shipped example is h2 (fit's pick)
+    bad = ex.drop_key(ex.drop_key(h2, "design", "process_noise"), "design", "sensor_noise")
     with pytest.raises(DesignError, match="objective 'h2' needs process_noise and sensor_noise"):
         _spec.parse(bad)
-    short = bad.replace('objective = "h2"', 'objective = "h2"\nprocess_noise = [0.02, 0.01]\n'
-                        'sensor_noise = 0.3')
-    with pytest.raises(DesignError, match="has 2 entries but the model has 4 states"):
+    n = _model.build(ex.SPEC).n_states
+    short = ex.insert_after(bad, "design", "objective", "process_noise = [0.02, 0.01]\nsensor_noise = 0.3")
+    with pytest.raises(DesignError, match=f"has 2 entries but the model has {n} states"):
         pipeline.run(_spec.parse(short), "0" * 64)
-    ok = _spec.parse(bad.replace('objective = "h2"', 'objective = "h2"\nprocess_noise = '
-                                 '[0.02, 0.01, 0.005, 0.001]\nsensor_noise = 0.3'))
+    ok = _spec.parse(ex.insert_after(bad, "design", "objective",
+                                     f"process_noise = {[0.01] * n}\nsensor_noise = 0.3"))
     assert ok.design.objective == "h2" and ok.design.sensor_noise == 0.3
 
 

@@ -165,17 +165,23 @@ def test_continuous_and_discrete_designs_verified(fuser):
         assert np.max(np.abs(np.linalg.eigvals(F))) < 1
         Acl = fuser.model.A[k] - cd.L[k] @ fuser.model.C
         assert np.all(np.linalg.eigvals(Acl).real < 0)
-    # continuous method: mapped gains, discrete certificate still exact
-    r = pipeline.run(*_with(FUSER, "method = \"discrete\"", "method = \"continuous\""))
+    # continuous method (the paper's LMI; objective min_gain, "h2" is discrete-only):
+    # mapped gains, discrete certificate still exact
+    r = pipeline.run(*_with(FUSER, design={"method": "continuous", "objective": "min_gain"}))
     assert r.design.method == "continuous" and r.certificate.certified
 
 
-def _with(path, old, new):
+def _with(path, **sections):
+    """The design file with keys of its sections replaced (``design={...}``)."""
     from pydesign.core import spec
 
-    text = Path(path).read_text()
-    assert old in text
-    return spec.parse(text.replace(old, new)), "h"
+    raw = spec.load(path)[0].model_dump(exclude_none=True)
+    for sec, kv in sections.items():
+        raw[sec] = {**raw.get(sec, {}), **kv}
+        if sec == "design" and kv.get("objective") != "h2":
+            for k in ("process_noise", "sensor_noise", "h2_aggregate"):
+                raw[sec].pop(k, None)
+    return spec.validate(raw), "h"
 
 
 def test_delta_form_beats_shift_form_at_low_word_length():

@@ -71,7 +71,7 @@ def test_demo_and_init_from_the_wheel(installed):
     exe = py.parent / "pydesign"
     assert re.fullmatch(r"pydesign \d+\.\d+\.\d+\n", _run([exe, "--version"], work, env=env).stdout)
     r = _run([exe, "demo", "--out", "demo", "--steps", "5000"], work, env=env)
-    for key in ("certificate: CERTIFIED", "bit-exact  : PASS", "trace      : public_set3"):
+    for key in ("certificate: CERTIFIED", "bit-exact  : PASS", "trace      : 8 logs (public_set1.csv", "accuracy   :"):
         assert key in r.stdout, r.stdout
     # fit's default template (no --config) is the bundled file
     r = _run([py, "-c", "from pydesign.studies import fit; from pydesign.core import spec; "
