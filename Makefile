@@ -5,7 +5,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-stamp
 
-.PHONY: demo test test-quick bench clean
+.PHONY: demo example test test-quick bench clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -15,6 +15,12 @@ $(STAMP): pyproject.toml
 
 demo: $(STAMP)
 	$(BIN)/pydesign demo
+
+# Regenerate the shipped example examples/fuser.toml: `pydesign fit` on the
+# public training logs, then the fixed point `pydesign sweep --cpu` picks for
+# it (scripts/make_example.py; deterministic, several minutes).
+example: $(STAMP)
+	$(BIN)/python scripts/make_example.py
 
 # Three workers on two cores: many tests wait on compilers, the emulator or
 # subprocesses, so a third worker keeps both cores busy (155 % CPU with -n 2);

@@ -3,8 +3,9 @@
 Run:  .venv/bin/python bench/bench_target.py [--config examples/fuser.toml] [--markdown]
 (about a minute; needs arm-none-eabi-gcc and the unicorn + capstone wheels).
 
-For the fuser example (delta realization, 32-bit states) at 16- and 32-bit
-coefficients it cross-builds the fixed-point observer for Cortex-M0+, M3 and
+For the fuser example (its own realization and state words, i.e. the
+sweep's pick for the shipped file) at 16- and 32-bit coefficients it
+cross-builds the fixed-point observer for Cortex-M0+, M3 and
 M4 (-O2, soft-float ABI), runs it in the emulator and reports:
 
   MACs        non-zero coefficients per step (largest over the modes; the
@@ -24,7 +25,7 @@ and checks the goals: M4 instr/step <= 1.3 x (3 x MACs) + 30; flash <= 1.5 KB,
 state <= 64 B; fixed <= 0.1 x double on the M0+.
 
 The comparison implementations are the straightforward double and float
-observers a user would write (same algorithm -- delta form, dense [mode][row]
+observers a user would write (same algorithm -- same realization, dense [mode][row]
 [operand] table, same operation order -- compiled soft-float): the double one
 is the bench-only ``emit.render(result, "double")``, the float one is the
 float32 backend (``pydesign generate --backend float32``), which is also
@@ -107,7 +108,7 @@ def main() -> int:
 
     res, folders, macs = {}, {}, {}
     for cb in (16, 32):
-        r = pipeline.build(args.config, coef_bits=cb, realization="delta")
+        r = pipeline.build(args.config, coef_bits=cb)     # the file's realization and state bits
         res[cb] = r
         folders[cb] = emit.write(r, tmp / f"fixed{cb}", allow_uncertified=True)
         macs[cb] = target.macs_per_step(target.build(folders[cb], "cortex-m4", work_dir=work(),
@@ -124,8 +125,10 @@ def main() -> int:
 
     md = args.markdown
     model = res[16].model
+    q16 = res[16].quantized
     print(f"fuser example {Path(args.config).name}: {model.n_states} states, {model.n_modes} modes, "
-          f"{model.n_inputs} heater + sensor + ambient inputs; delta realization, 32-bit states; "
+          f"{model.n_inputs} heater + sensor + ambient inputs; {q16.realization} realization, "
+          f"{q16.state_width}-bit states; "
           f"arm-none-eabi-gcc -O2, {STEPS} in-range steps + the saturating path per figure\n")
 
     head = ["coef bits", "MACs (per mode)", "CPU", "instr/step", "est. cycles", "flash B (linked)", "state B",

@@ -60,10 +60,12 @@ def _wide32():
     return replace(res, quantized=replace(q, coef=coef))
 
 
-# name -> result factory; "fuser16"/"fuser32": examples/fuser.toml, delta form
+# name -> result factory; "fuser16": examples/fuser.toml at 16-bit coefficients in
+# its own realization (the sweep's pick: the flash goal is checked on it);
+# "fuser32": 32-bit coefficients, delta form (the other realization)
 DESIGNS = {
     "wide32": _wide32,
-    "fuser16": lambda: real_result(coef_bits=16, realization="delta"),
+    "fuser16": lambda: real_result(coef_bits=16),
     "fuser32": lambda: real_result(coef_bits=32, realization="delta"),
     "rand32b": lambda: _uniform_shifts(synthetic_result(**VARIANTS["rand32"]), 33),
     "phys16": lambda: synthetic_result(**VARIANTS["phys16"]),

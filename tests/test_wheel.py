@@ -89,7 +89,9 @@ def test_paper_from_the_wheel(installed):
     exe = py.parent / "pydesign"
     _run([exe, "paper", "toy", "--out", "toy"], work, env=env)
     assert (work / "toy" / "toy.csv").is_file()
-    r = _run([exe, "paper", "table1", "--out", "table1"], work, env=env, timeout=900)
+    # --quick: fit's reduced grid (the command, the bundled logs and template from the wheel; the
+    # full grid's figures are bench/README material, minutes per model)
+    r = _run([exe, "paper", "table1", "--quick", "--out", "table1"], work, env=env, timeout=900)
     assert (work / "table1" / "table1.csv").is_file(), r.stdout
     assert "public_set8" in (work / "table1" / "table1.csv").read_text()
 
