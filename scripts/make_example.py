@@ -51,10 +51,11 @@ def _rel(a) -> str:
     return p[len(str(ROOT)) + 1:] if p.startswith(str(ROOT) + os.sep) else p
 
 
-def header(pick: dict, work: Path, modes) -> list[str]:
-    """The comment block of the shipped file (deterministic: no dates, no paths
-    outside the repository)."""
-    w = _rel(work)
+def header(pick: dict, modes) -> list[str]:
+    """The comment block of the shipped file (deterministic: no dates, no
+    paths; the commands are shown with the default work folder whatever
+    ``--work`` was)."""
+    w = "build/example"
     ins = pick.get("instr_max")
     cost = (f"{CPU}: {pick['instr_per_step']:.0f} instructions/step in range, {ins} worst case "
             f"(saturating path included), flash {pick.get('flash_linked')} B, state RAM "
@@ -99,7 +100,7 @@ def make(work: Path) -> str:
     from pydesign.core import spec
 
     modes = [m.name for m in spec.parse(body, "recommended.toml").modes]
-    return "".join(f"# {h}".rstrip() + "\n" for h in header(pick, work, modes)) + body
+    return "".join(f"# {h}".rstrip() + "\n" for h in header(pick, modes)) + body
 
 
 def main() -> int:

@@ -22,10 +22,13 @@ ROOT = Path(__file__).resolve().parent.parent
 FUSER = ROOT / "examples" / "fuser.toml"
 LOG = ROOT / "examples" / "data" / "public_set3.csv"
 
-# The small grid of the end-to-end run: three speeds (3 is infeasible for the
-# fuser: its rows must be results, not a crash), low and high word lengths,
-# two state widths, two noise levels, one simulated log.
-GRID_ARGS = ["--coef-bits", "10,12,16,32", "--state-bits", "24,32", "--speeds", "0.5,1,3",
+# The small grid of the end-to-end run: three speeds (INFEASIBLE is out of reach
+# for the fuser -- one common P cannot give its slow nodes a decay that much
+# faster than fit's validated region: its rows must be results, not a crash), low and high word lengths,
+# two state widths (8-bit coefficients in the shift form: uncertified rows), two noise
+# levels, one simulated log.
+INFEASIBLE = 30.0
+GRID_ARGS = ["--coef-bits", "8,10,12,16", "--state-bits", "24,32", "--speeds", f"0.5,1,{INFEASIBLE:g}",
              "--noise", "0.1,0.5", "--adc-bits", "12", "--datasets", "2", "--steps", "3000",
              "--target-rms", "1.0", "--workers", "2", "--data", str(LOG)]
 N_POINTS = 4 * 2 * 3 * 2          # coef x state x speed x realization
@@ -65,7 +68,7 @@ def test_small_grid_end_to_end_writes_the_output_files(swept):
     assert len(doc["points"]) == N_POINTS
     status = {r["status"] for r in doc["rows"]}
     assert {"certified", "uncertified", "infeasible"} <= status        # failing points are rows
-    inf = [r for r in doc["rows"] if r["speed"] == 3.0]
+    inf = [r for r in doc["rows"] if r["speed"] == INFEASIBLE]
     assert inf and all(r["status"] == "infeasible" and "infeasible" in r["reason"] for r in inf)
     cert = [r for r in doc["rows"] if r["certified"]]
     for r in cert:   # every measured column is there, and the guarantees hold
@@ -149,7 +152,7 @@ def test_delta_beats_shift_at_low_word_lengths(swept):
         assert d["error_bound_c"] is not None
         assert s["error_bound_c"] is None or d["error_bound_c"] < s["error_bound_c"], cb
         assert d["shift_mean"] >= s["shift_mean"] + 1      # >= 1 bit finer coefficients
-    first = {real: min(cb for cb in (10, 12, 16, 32) if row(0.5, real, cb)["certified"])
+    first = {real: min(cb for cb in (8, 10, 12, 16) if row(0.5, real, cb)["certified"])
              for real in ("shift", "delta")}
     assert first["delta"] <= first["shift"], first
     assert "Delta vs shift realization at low word lengths" in (swept[0] / "report.html").read_text()
@@ -274,7 +277,7 @@ def test_settling_times():
 # ---------------------------------------------------------------- Dask
 def test_dask_cluster_gives_the_same_results_as_local(tmp_path):
     distributed = pytest.importorskip("dask.distributed")
-    grid = sweep.Grid(coef_bits=(12, 16), state_bits=(32,), speeds=(1.0, 3.0), noise=(0.5,), adc_bits=(12,),
+    grid = sweep.Grid(coef_bits=(12, 16), state_bits=(32,), speeds=(1.0, INFEASIBLE), noise=(0.5,), adc_bits=(12,),
                       datasets=1, steps=1500, chunk=2)
     local = sweep.run_sweep(FUSER, grid, workers=1, progress=False, verify=False)
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
