@@ -26,7 +26,7 @@ from pydesign.verify import check
 
 TARGETS = {
     # 32-bit coefficients, runtime ambient: fast row forms A and B on the host
-    "fuser-c32": ("fuser.toml", {}, []),
+    "fuser-c32": ("fuser.toml", {"coef_bits": 32}, []),
     # 16-bit coefficients, delta form, the ARMv6-M split multiply path forced on
     "fuser-c16-delta-split": ("fuser.toml", {"coef_bits": 16, "realization": "delta"}, ["PD_SPLIT_MUL=1"]),
     # 32-bit coefficients, the ARMv6-M four-product row split forced on

@@ -23,7 +23,7 @@ from pydesign.verify import check
 
 STEPS = 100_000
 CONFIGS = {
-    "fuser-c32": ("fuser.toml", {}),
+    "fuser-c32": ("fuser.toml", {"coef_bits": 32}),
     "fuser-c16": ("fuser.toml", {"coef_bits": 16}),
     "fuser-c16-delta": ("fuser.toml", {"coef_bits": 16, "realization": "delta"}),
     "fuser-s24-matrix": ("fuser.toml", {"state_bits": 24, "coef_bits": 24, "scaling": "matrix"}),
