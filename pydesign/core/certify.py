@@ -97,15 +97,6 @@ def _frac(A: np.ndarray) -> list[list[Fraction]]:
     return [[Fraction(float(x)) for x in row] for row in A]
 
 
-def _matmul(A, B):
-    n, k, m = len(A), len(B), len(B[0])
-    return [[sum(A[i][t] * B[t][j] for t in range(k)) for j in range(m)] for i in range(n)]
-
-
-def _transpose(A):
-    return [list(r) for r in zip(*A)]
-
-
 def ldl_pivots(S: list[list[Fraction]]) -> list[Fraction]:
     """Pivots of the LDL' factorization of a symmetric rational matrix
     (exact). S > 0 iff all pivots are > 0; stops at the first pivot <= 0."""
@@ -132,23 +123,72 @@ def is_posdef(S: list[list[Fraction]]) -> tuple[bool, Fraction]:
     return all(p > 0 for p in piv) and len(piv) == len(S), min(piv)
 
 
-def _lyap_gap(P, FtPF, rho2: Fraction):
-    return [[rho2 * P[i][j] - FtPF[i][j] for j in range(len(P))] for i in range(len(P))]
-
-
 def certify_rho(P_hat, F_hats, rho_guess: float) -> tuple[Fraction | None, list]:
     """Smallest verified ``rho2`` (exact) near ``rho_guess**2``: tries
     ``rho2 = rho_guess^2 + t (1 - rho_guess^2)`` for growing ``t`` up to 1
     (``rho2 = 1`` is plain stability). Returns (rho2 or None, per-mode
-    (passed, pivot at rho2, or at 1 when none passed))."""
-    FtPF = [_matmul(_matmul(_transpose(F), P_hat), F) for F in F_hats]
+    (passed, pivot at rho2, or at 1 when none passed)).
+
+    Exact throughout, in integers: with ``P_hat = Pi / dP``, ``F = Fi / dF``
+    and ``rho2 = p / q``, ``q dF^2 dP (rho2 P_hat - F' P_hat F) = p dF^2 Pi
+    - q Fi' Pi Fi`` is an integer matrix, and its fraction-free (Bareiss)
+    elimination gives the same LDL' pivots as :func:`ldl_pivots` on the
+    Fractions (``det_k / det_(k-1)``, divided by the positive scale), without
+    a gcd per operation (40 states: seconds instead of a minute)."""
+    Pi, dP = _as_int(P_hat)
+    FtPF = []
+    for F in F_hats:
+        Fi, dF = _as_int(F)
+        FtPF.append((Fi.T.dot(Pi).dot(Fi), dF * dF))
     base = Fraction(min(rho_guess, 1.0) ** 2).limit_denominator(1 << 60)
+
+    def check(rho2: Fraction, early: bool):
+        p, q = rho2.numerator, rho2.denominator
+        res = []
+        for X, dF2 in FtPF:
+            res.append(_int_posdef(p * dF2 * Pi - q * X, q * dF2 * dP))
+            if early and not res[-1][0]:
+                break              # this rho2 fails: the other modes' pivots are not reported
+        return res
+
     for t in (Fraction(1, 10 ** 6), Fraction(1, 10 ** 4), Fraction(1, 100), Fraction(1, 10), Fraction(1, 2), Fraction(1)):
         rho2 = min(Fraction(1), base + t * (1 - base))
-        res = [is_posdef(_lyap_gap(P_hat, X, rho2)) for X in FtPF]
-        if all(r[0] for r in res) and rho2 < 1:
+        if rho2 >= 1:
+            continue
+        res = check(rho2, early=True)
+        if len(res) == len(FtPF) and all(r[0] for r in res):
             return rho2, res
-    return None, [is_posdef(_lyap_gap(P_hat, X, Fraction(1))) for X in FtPF]
+    return None, check(Fraction(1), early=False)
+
+
+def _as_int(A) -> tuple[np.ndarray, int]:
+    """A matrix of Fractions as ``(N, D)``: an integer object array ``N``
+    and the common denominator ``D > 0`` with ``A = N / D`` exactly."""
+    import math
+
+    D = math.lcm(*(x.denominator for row in A for x in row))
+    return np.array([[x.numerator * (D // x.denominator) for x in row] for row in A], dtype=object), D
+
+
+def _int_posdef(S: np.ndarray, scale: int) -> tuple[bool, Fraction]:
+    """:func:`is_posdef` of the symmetric rational matrix ``S / scale``
+    (``S`` an integer object array, ``scale > 0``) by Bareiss' fraction-free
+    elimination: the k-th diagonal entry is the leading principal minor
+    ``det_k`` (exact integer divisions), the LDL' pivot ``det_k /
+    det_(k-1) / scale``; stops at the first pivot <= 0, as
+    :func:`ldl_pivots` does."""
+    A = S.copy()
+    n = len(A)
+    prev, piv = 1, []
+    for k in range(n):
+        p = A[k, k]
+        piv.append(Fraction(p, prev * scale))
+        if p <= 0:
+            break
+        if k + 1 < n:
+            A[k + 1:, k + 1:] = (A[k + 1:, k + 1:] * p - np.outer(A[k + 1:, k], A[k, k + 1:])) // prev
+        prev = p
+    return all(x > 0 for x in piv) and len(piv) == n, min(piv)
 
 
 def certify(q, P: np.ndarray, mode_names, box: tuple[np.ndarray, np.ndarray],

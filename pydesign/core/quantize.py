@@ -490,8 +490,10 @@ def ellipsoid_bound(F: np.ndarray, G: np.ndarray, lo: np.ndarray, hi: np.ndarray
         sdp = _EllipsoidSDP(F, G, lo, hi, y_lo, y_hi, xc,
                             _response_size(F, G, lo, hi, y_lo, y_hi, xc), solver)
         found = []
-        # large models: two decay rates (each structured solve costs seconds)
-        grid = (0.9, 0.7, 0.5, 0.3, 0.15) if not sdp.structured else (0.7, 0.3)
+        # large models: one decay rate (each structured solve costs seconds);
+        # the grid's 0.9 gave the smallest bound of every state on the
+        # 10-, 12- and 40-state chains (2026-12-17: 3-30 % below 0.7 and 0.3)
+        grid = (0.9, 0.7, 0.5, 0.3, 0.15) if not sdp.structured else (0.9,)
         for f in grid:
             lam = 1.0 - (1.0 - rho ** 2) * f
             b = sdp.solve(lam, np.ones(n))
@@ -634,6 +636,61 @@ def _round_half_up(x: float, e: int) -> int:
     return int(np.floor(Fraction(x) * (Fraction(2) ** e) + Fraction(1, 2)))
 
 
+def _rows(W: np.ndarray, f_x, fv, vmax, wc: int, s_max) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`_row` for every row of ``W`` (M, n, nv) at once (the same
+    integers: the same float roundings, the exact ``_round_half_up``
+    fallback only where it can matter, exact Python-int accumulator bounds):
+    ``(coef (M, n, nv) int64, shift (M, n) int64, acc (M, n) object)``.
+    ``s_max`` (M, n) int: the largest shift tried per row. Raises
+    DesignError like :func:`_row` when a row fits no shift."""
+    M, n, nv = W.shape
+    cmax = (1 << (wc - 1)) - 1
+    fx = np.asarray(f_x, dtype=np.int64)[None, :, None]
+    fvv = np.asarray(fv, dtype=np.int64)[None, None, :]
+    E0 = fx - fvv                                       # (1, n, nv): exponent at shift 0
+    # _row_start for every row (its +2 covers a one-ulp difference of the log)
+    mag = np.abs(W) * np.ldexp(1.0, E0)
+    top = mag.max(axis=2)
+    good = (top > 0) & np.isfinite(top)
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        s0 = np.floor(np.log2((cmax + 0.5) / np.where(good, top, 1.0))) + 2
+    start = np.where(good, np.clip(s0, 1, 62), 62).astype(np.int64)
+    s = np.minimum(np.asarray(s_max, dtype=np.int64), start)
+    coef = np.zeros((M, n, nv), dtype=np.int64)
+    shift = np.zeros((M, n), dtype=np.int64)
+    acc = np.zeros((M, n), dtype=object)
+    # operand magnitudes grouped by value: acc = sum_g v_g * sum_{j in g} |c_j| + 2^(s-1)
+    vals = [int(x) for x in vmax]
+    groups = [(v, np.array([j for j in range(nv) if vals[j] == v])) for v in dict.fromkeys(vals)]
+    todo = np.ones((M, n), dtype=bool)
+    while todo.any():
+        if np.any(todo & (s < 1)):
+            raise DesignError("a coefficient is too large for the coefficient word length even with shift 1; "
+                              "raise fixed_point.coef_bits or lower fixed_point.state_bits")
+        ks, is_ = np.nonzero(todo)
+        sr = s[ks, is_]
+        v = np.ldexp(W[ks, is_], E0[0, is_] + sr[:, None])      # (r, nv), exact scalings
+        big = ~np.isfinite(v) | (np.abs(v) >= 2.0 ** 51)        # |c| > cmax for sure
+        c = np.floor(np.where(big, 0.0, v) + 0.5)
+        c = np.where(np.abs(v) <= 2.0 ** -900, 0.0, c)          # floor(v + 1/2) = 0 exactly
+        ok = ~big.any(axis=1) & (np.abs(c).max(axis=1) <= cmax)
+        ci = c.astype(np.int64)
+        sums = [np.abs(ci[:, g]).sum(axis=1) for _, g in groups]    # exact int64 (< nv 2^31)
+        approx = sum(float(vg) * sg.astype(float) for (vg, _), sg in zip(groups, sums)) + np.ldexp(1.0, sr - 1)
+        ok &= approx < 2.0 ** 63 * (1 + 1e-9)                 # clearly too large otherwise
+        rows = np.flatnonzero(ok)
+        exact = [sum(vg * int(sg[r]) for (vg, _), sg in zip(groups, sums)) + (1 << (int(sr[r]) - 1))
+                 for r in rows.tolist()]
+        fit = np.array([a <= INT64_MAX for a in exact], dtype=bool)
+        rows = rows[fit] if len(rows) else rows
+        kk, ii = ks[rows], is_[rows]
+        coef[kk, ii], shift[kk, ii] = ci[rows], sr[rows]
+        acc[kk, ii] = np.array([a for a, f in zip(exact, fit) if f] + [None], dtype=object)[:-1]
+        todo[kk, ii] = False
+        s = np.where(todo, s - 1, s)
+    return coef, shift, acc
+
+
 def _tables(W, f_x, f_u, fT, ws, wc, scaling, delta, uniform: bool = False, pattern=None):
     """Integer tables for the state formats ``f_x``: ``(fv, coef, shift,
     acc_bound, F_hat, G_hat)`` (see :func:`quantize`). ``uniform``: one
@@ -645,26 +702,19 @@ def _tables(W, f_x, f_u, fT, ws, wc, scaling, delta, uniform: bool = False, patt
     m = len(f_u)
     fv = np.concatenate([f_x, f_u, [fT, fT]]).astype(np.int64)
     vmax = operand_max(n, m + 2, ws)
-    coef = np.zeros(W.shape, dtype=np.int64)
-    shift = np.zeros((M, n), dtype=np.int64)
-    accb = np.zeros((M, n), dtype=object)
-    for k in range(M):
-        rows = [_row(W[k, i], int(f_x[i]), fv, vmax, wc) for i in range(n)]
-        if scaling == "matrix":
-            s = min(r[1] for r in rows)
-            rows = [_row(W[k, i], int(f_x[i]), fv, vmax, wc, s_max=s) for i in range(n)]
-        for i, (c, s, acc) in enumerate(rows):
-            coef[k, i] = c
-            shift[k, i] = s
-            accb[k, i] = acc
+    # every row at once (:func:`_rows`: the same integers as :func:`_row` row by row)
+    coef, shift, accb = _rows(W, f_x, fv, vmax, wc, np.full((M, n), 62))
+    if scaling == "matrix":
+        s = np.repeat(shift.min(axis=1, keepdims=True), n, axis=1)
+        coef, shift, accb = _rows(W, f_x, fv, vmax, wc, s)
     if uniform:
-        for i in range(n):
-            s = int(shift[:, i].min())
-            for k in range(M):
-                if shift[k, i] != s:
-                    coef[k, i], shift[k, i], accb[k, i] = _row(W[k, i], int(f_x[i]), fv, vmax, wc, s_max=s)
-                    if shift[k, i] != s:        # cannot happen (a smaller shift always fits)
-                        raise DesignError("no common row shift")
+        s = np.repeat(shift.min(axis=0, keepdims=True), M, axis=0)
+        redo = shift != s
+        if redo.any():
+            c2, s2, a2 = _rows(W, f_x, fv, vmax, wc, s)
+            if np.any(s2[redo] != s[redo]):        # cannot happen (a smaller shift always fits)
+                raise DesignError("no common row shift")
+            coef[redo], shift[redo], accb[redo] = c2[redo], s2[redo], a2[redo]
     if pattern is not None:
         coef = np.where(pattern[None], coef, 0)
         for k in range(M):
@@ -765,6 +815,8 @@ def sensitivity(F: np.ndarray, G: np.ndarray, lo, hi, y_lo: float, y_hi: float, 
 
     Returns ``S`` (M, n, nv) and ``R`` (M, n) = ``sum_t |g_i(t)|``."""
     M, n, _ = F.shape
+    if n >= STRUCTURED_ELLIPSOID_MIN_STATES:
+        return _sensitivity_decimated(F, G, lo, hi, y_lo, y_hi, est, tol)
     d = G.shape[2]
     wc, half = (lo + hi) / 2, (hi - lo) / 2
     ymax = max(abs(y_lo), abs(y_hi))
@@ -797,6 +849,63 @@ def sensitivity(F: np.ndarray, G: np.ndarray, lo, hi, y_lo: float, y_hi: float, 
             # (2N-1, n, d): from the inputs through x_j and an injection into row i to the estimate
             h = conv(P[:, j, None, :])
             S[k, :, j] = (np.abs(h) @ half).sum(axis=0) + np.abs(h.sum(axis=0) @ wc) + \
+                A1 * np.abs(s1[:, j]).max() * ymax
+    return S, R
+
+
+#: samples per fastest time constant in :func:`_sensitivity_decimated`
+SENSITIVITY_SAMPLES_PER_TAU = 8
+
+
+def _sensitivity_decimated(F, G, lo, hi, y_lo: float, y_hi: float, est: int, tol: float = 1e-6,
+                           max_samples: int = 6000) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`sensitivity` for large models (from
+    ``STRUCTURED_ELLIPSOID_MIN_STATES`` states): the same sums, evaluated on
+    every ``D``-th step (``D``: an eighth of the fastest time constant of
+    the mode, so the responses are smooth between samples) as Riemann sums
+    -- ``sum_t |h(t)| ~ D sum_b |h(bD)|`` and the convolution
+    ``h(bD) ~ D sum_b' g((b - b')D) P(b'D)`` -- and with only the input
+    columns that vary in the FFT (``sum_t h(t)`` is the product of the
+    sums). A proxy that ranks candidate formats (the few best are ranked by
+    the exact ``errbound.mode_l1``), not a bound: at 40 states and 8 modes
+    the full-resolution form needs ~10^9 convolution outputs (~60 s).
+    Returns ``S`` (M, n, nv) and ``R`` (M, n)."""
+    M, n, _ = F.shape
+    d = G.shape[2]
+    wc, half = (lo + hi) / 2, (hi - lo) / 2
+    var = np.flatnonzero(half > 0)
+    ymax = max(abs(y_lo), abs(y_hi))
+    S = np.zeros((M, n, n + d))
+    R = np.zeros((M, n))
+    for k in range(M):
+        Fk, Gk = F[k], G[k]
+        lam = float(np.min(np.abs(np.linalg.eigvals(Fk))))
+        tau = -1.0 / np.log(lam) if 0 < lam < 1 else 0.0
+        D = max(1, int(tau / SENSITIVITY_SAMPLES_PER_TAU))
+        FD = np.linalg.matrix_power(Fk, D)
+        g, P, s1 = [], [], []
+        c = np.zeros(n)
+        c[est] = 1.0
+        Pk, one = Gk.copy(), np.ones(n)
+        for t in range(max_samples):
+            g.append(c)
+            P.append(Pk)
+            s1.append(one)
+            c, Pk, one = c @ FD, FD @ Pk, FD @ one
+            if t > 8 and max(np.abs(c).max(), np.abs(Pk).max()) < tol:
+                break
+        g, P, s1 = np.array(g), np.array(P), np.array(s1)       # (N, n), (N, n, d), (N, n)
+        if not (np.all(np.isfinite(g)) and np.all(np.isfinite(P))):
+            return np.full((M, n, n + d), np.inf), np.full((M, n), np.inf)
+        A1, A0 = D * np.abs(g).sum(axis=0), D * g.sum(axis=0)
+        R[k] = A1
+        S[k, :, n:] = A1[:, None] * half[None, :] + np.abs(A0)[:, None] * np.abs(wc)[None, :]
+        Psum = D * P.sum(axis=0)                                   # (n, d)
+        conv = _Axis0Convolver(g[:, :, None])
+        for j in range(n):
+            hv = D * conv(P[:, j][:, None, var])                      # (2N-1, n, |var|)
+            hsum = A0[:, None] * Psum[j][None, :]                  # sum_t h(t) (n, d)
+            S[k, :, j] = D * (np.abs(hv) @ half[var]).sum(axis=0) + np.abs(hsum @ wc) + \
                 A1 * np.abs(s1[:, j]).max() * ymax
     return S, R
 
@@ -845,24 +954,43 @@ def _search_formats(W, F, G, X, f_max, f_u0, free_u, fT, ws, wc, scaling, delta,
     max_used = n_used + max(1, n_used // 10)     # a MAC costs ~3-4 instructions: <= ~10 % more
     split0 = _split_rows(base[1][1], wc, base[1][2], ws, delta)
 
-    def score(fx, fu):
+    proxy = {}
+
+    def candidate(fx, fu):
+        """(proxy value, tables) before the admissibility filters of
+        :func:`score` (the filters cost more than the proxy: they run only
+        where a candidate could be taken)."""
         key = (tuple(fx), tuple(fu))
-        if key not in cache:
+        if key not in proxy:
             try:
                 tabs = _tables(W, np.array(fx, dtype=np.int64), np.array(fu, dtype=np.int64), fT, ws, wc,
                                scaling, delta, uniform=True)
             except DesignError:
-                cache[key] = (np.inf, None)
-                return cache[key]
-            if np.any(split0 & ~_split_rows(tabs[1], wc, tabs[2], ws, delta)) or int((tabs[1] != 0).any(axis=0).sum()) > max_used:
-                cache[key] = (np.inf, None)
-                return cache[key]
-            fv, coef, shift, accb, F_hat, G_hat = tabs
+                proxy[key] = (np.inf, None)
+                return proxy[key]
+            F_hat, G_hat = tabs[4], tabs[5]
             full = np.concatenate([F_hat - np.eye(n) if delta else F_hat, G_hat], axis=2)
-            old = _error_proxy(F_hat, G_hat, F, G, X, np.array(fx), fT, ws, P, lo, hi, est)
-            v = _proxy(S, R, W, full, fx, delta) if np.isfinite(old) else np.inf
-            cache[key] = (v, tabs)
+            with np.errstate(invalid="ignore"):
+                proxy[key] = (_proxy(S, R, W, full, fx, delta), tabs)
+        return proxy[key]
+
+    def score(fx, fu):
+        key = (tuple(fx), tuple(fu))
+        if key not in cache:
+            v, tabs = candidate(fx, fu)
+            if tabs is None or np.any(split0 & ~_split_rows(tabs[1], wc, tabs[2], ws, delta)) or \
+                    int((tabs[1] != 0).any(axis=0).sum()) > max_used:
+                cache[key] = (np.inf, None)
+                return cache[key]
+            old = _error_proxy(tabs[4], tabs[5], F, G, X, np.array(fx), fT, ws, P, lo, hi, est)
+            cache[key] = (v if np.isfinite(old) else np.inf, tabs)
         return cache[key]
+
+    def better(tx, tu, fx, fu) -> bool:
+        """``score(tx, tu) < score(fx, fu) (1 - 1e-9)``, the filters of the
+        candidate only evaluated when its proxy is below the bar."""
+        bar = score(fx, fu)[0] * (1 - 1e-9)
+        return bool(candidate(tx, tu)[0] < bar) and bool(score(tx, tu)[0] < bar)
 
     def descend(fx, fu):
         for _ in range(6):
@@ -880,7 +1008,7 @@ def _search_formats(W, F, G, X, f_max, f_u0, free_u, fT, ws, wc, scaling, delta,
                         tu[i - n] += step
                         if not (0 <= tu[i - n] <= f_u0[i - n]):
                             continue
-                    if score(tx, tu)[0] < score(fx, fu)[0] * (1 - 1e-9):
+                    if better(tx, tu, fx, fu):
                         fx, fu, improved = tx, tu, True
             if not improved:
                 break
@@ -899,7 +1027,12 @@ def _search_formats(W, F, G, X, f_max, f_u0, free_u, fT, ws, wc, scaling, delta,
     # The proxy is first order (it ignores how the coefficient error moves
     # the poles): the few best candidates are ranked by the exact per-mode
     # worst case of the error system instead (errbound.mode_l1).
-    ranked = sorted((v[0], k) for k, v in cache.items() if np.isfinite(v[0]))
+    ranked = []          # the 4 best admissible candidates seen, by proxy (then key)
+    for v, k in sorted((v[0], k) for k, v in proxy.items() if np.isfinite(v[0])):
+        if len(ranked) == 4:
+            break
+        if np.isfinite(score(*k)[0]):
+            ranked.append((v, k))
     top = [k for k in dict.fromkeys([k for _, k in ranked[:4]] + [(tuple(a), tuple(b)) for a, b in ends])
            if cache[k][1] is not None and np.isfinite(cache[k][0])]
     if top:
