@@ -55,10 +55,19 @@ def cmd_generate(args) -> int:
 def _notice_slow_bounds(config) -> None:
     """Say up front that the polytope bound of a switched observer takes
     minutes (stdout: stderr stays the one error line)."""
-    from .core import spec
+    from .core import model, quantize, spec
 
     sp, _ = spec.load(config)
-    if sp.fixed_point.state_bound == "polytope" and len(sp.modes) > 1:
+    method = sp.fixed_point.state_bound
+    if method == "auto":
+        from .errors import DesignError
+
+        try:
+            mdl = model.build(sp)
+        except DesignError:        # the build itself reports it, in one line
+            return
+        method = quantize.resolve_state_bound(method, mdl.n_states, mdl.n_modes)
+    if method == "polytope" and len(sp.modes) > 1:
         print('bounds     : state_bound = "polytope": proving the switched state bounds takes minutes '
               '("ellipsoid": seconds)', flush=True)
 

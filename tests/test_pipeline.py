@@ -260,8 +260,9 @@ def test_structured_ellipsoid_bound_matches_cvxpy_and_holds(monkeypatch):
     invariant-ellipsoid state bound is solved by the structured primal-dual
     solver (``quantize.structured_ellipsoid``; cvxpy + CLARABEL needed more
     than 3 GB at 40 states). On a 10-state, 3-mode switched system it is
-    verified (the same eigvalsh check), within 2 % of the cvxpy path's bound
-    on the same decay grid, and no random switching trajectory exceeds it."""
+    verified (the same eigvalsh check), within 5 % of the cvxpy path's bound
+    (five decay rates; the structured path tries two or three), and no
+    random switching trajectory exceeds it."""
     from pydesign.core import quantize
 
     rng = np.random.default_rng(5)

@@ -173,3 +173,29 @@ def test_thermal_chain_sensed_at_one_end_generates_certified():
             x = q.F[k] @ x + q.G[k] @ np.where(rng.random(len(lo)) < 0.5, lo, hi)
             worst = np.maximum(worst, np.abs(x))
     assert np.all(worst <= q.state_bound)
+
+
+def test_auto_state_bound_rule():
+    """``state_bound = "auto"``: the polytope for switched observers up to
+    ``POLYTOPE_AUTO_MAX_STATES`` states, ellipsoids above (cost), and the
+    bound of a larger switched system is the ellipsoid one, memo and all."""
+    from pydesign.core import memo, spec
+
+    k = quantize.POLYTOPE_AUTO_MAX_STATES
+    assert quantize.resolve_state_bound("auto", k, 5) == "polytope"
+    assert quantize.resolve_state_bound("auto", k + 1, 5) == "ellipsoid"
+    assert quantize.resolve_state_bound("auto", 2, 1) == "ellipsoid"        # one mode: exact l1 anyway
+    assert quantize.resolve_state_bound("polytope", 40, 8) == "polytope"     # explicit stays explicit
+    assert spec.FixedPoint(state_bound="auto").state_bound == "auto"
+    rng = np.random.default_rng(2)
+    n = k + 1
+    F = np.array([np.eye(n) - 0.05 * np.diag(rng.uniform(0.5, 1.5, n)) for _ in range(2)])
+    G = rng.uniform(0.0, 0.02, size=(2, n, 3))
+    lo, hi = np.array([0.0, -20.0, 25.0]), np.array([500.0, 300.0, 25.0])
+
+    class D:
+        P, rho = np.eye(n), 0.98
+    memo.clear()
+    auto = quantize._state_bounds(F, G, lo, hi, -20.0, 300.0, D, "auto")
+    memo.clear()
+    assert np.array_equal(auto, quantize._state_bounds(F, G, lo, hi, -20.0, 300.0, D, "ellipsoid"))

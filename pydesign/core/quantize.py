@@ -490,11 +490,14 @@ def ellipsoid_bound(F: np.ndarray, G: np.ndarray, lo: np.ndarray, hi: np.ndarray
         sdp = _EllipsoidSDP(F, G, lo, hi, y_lo, y_hi, xc,
                             _response_size(F, G, lo, hi, y_lo, y_hi, xc), solver)
         found = []
-        # large models: one decay rate (each structured solve costs seconds);
-        # the grid's 0.9 gave the smallest bound of every state on the
-        # 10-, 12- and 40-state chains (2026-12-17: 3-30 % below 0.7 and 0.3)
-        grid = (0.9, 0.7, 0.5, 0.3, 0.15) if not sdp.structured else (0.9,)
-        for f in grid:
+        # large models: few decay rates (each structured solve costs
+        # seconds): 0.9 and 0.7, and 0.4 only when 0.7 was the better one
+        # (the thermal chains' best is 0.9 -- 10-40 states, 2026-12-17: 3-30 %
+        # below 0.7 and 0.3 --, a random 10-state system's 0.5-0.7)
+        grid = (0.9, 0.7, 0.5, 0.3, 0.15) if not sdp.structured else (0.9, 0.7, 0.4)
+        for t, f in enumerate(grid):
+            if sdp.structured and t == 2 and not (len(found) == 2 and found[1][1].sum() < found[0][1].sum()):
+                break
             lam = 1.0 - (1.0 - rho ** 2) * f
             b = sdp.solve(lam, np.ones(n))
             if b is not None:
@@ -1153,9 +1156,26 @@ def state_bounds(sampled, design, method: str = "ellipsoid") -> np.ndarray:
     return _state_bounds(F, G, *input_box(model), model.sensor.lo, model.sensor.hi, design, method)
 
 
+#: ``state_bound = "auto"``: the verified polytope for switched observers
+#: up to this many states (the fuser's 4: ~7-9 s CPU, >= 90 % of the bound
+#: reached by constructed sequences), common invariant ellipsoids above
+POLYTOPE_AUTO_MAX_STATES = 4
+
+
+def resolve_state_bound(method: str, n_states: int, n_modes: int) -> str:
+    """The state-bound method actually used: ``"auto"`` becomes
+    ``"polytope"`` for a switched observer of at most
+    ``POLYTOPE_AUTO_MAX_STATES`` states, else ``"ellipsoid"``; the others
+    are returned as they are."""
+    if method == "auto":
+        return "polytope" if n_modes > 1 and n_states <= POLYTOPE_AUTO_MAX_STATES else "ellipsoid"
+    return method
+
+
 def _state_bounds(F, G, lo, hi, y_lo, y_hi, design, method: str = "ellipsoid") -> np.ndarray:
-    if method not in ("ellipsoid", "polytope"):
+    if method not in ("ellipsoid", "polytope", "auto"):
         raise ValueError(f"unknown state bound method {method!r}")
+    method = resolve_state_bound(method, F.shape[1], F.shape[0])
     # memoised per process (``memo``): they depend on the design only, so
     # rebuilding it at another word length reuses the verified ellipsoids
     k = memo.key(method, float(y_lo), float(y_hi), float(design.rho), F, G, lo, hi, design.P)

@@ -322,9 +322,11 @@ class FixedPoint(_Strict):
     # How the state bounds (hence the integer bits of each state) are proven
     # for a switched observer: "ellipsoid" (common invariant ellipsoids,
     # seconds) or "polytope" (a verified invariant polytope and a lookahead,
-    # about 2x tighter for the fuser, ~6 s of CPU). One-mode observers use the exact l1
-    # bound either way.
-    state_bound: Literal["ellipsoid", "polytope"] = "ellipsoid"
+    # about 2x tighter for the fuser, ~6 s of CPU) or "auto" (the polytope
+    # for a switched observer of at most quantize.POLYTOPE_AUTO_MAX_STATES
+    # states, ellipsoids above: the polytope's cost grows steeply with the
+    # dimension). One-mode observers use the exact l1 bound either way.
+    state_bound: Literal["ellipsoid", "polytope", "auto"] = "ellipsoid"
 
 
 class COpts(_Strict):
