@@ -334,6 +334,10 @@ class _EllipsoidSDP:
 STRUCTURED_ELLIPSOID_MIN_STATES = 9
 #: relative duality-gap bound at which the structured ellipsoid solve stops
 ELLIPSOID_GAP = 5e-3
+#: ... or when its objective (weighted squared semi-axes) has fallen by at
+#: most this fraction over the last ``ELLIPSOID_STALL_ITERS`` iterations
+ELLIPSOID_STALL = 1e-3
+ELLIPSOID_STALL_ITERS = 3
 
 
 def structured_ellipsoid(A: np.ndarray, H, z0, lam: float, Wobj: np.ndarray,
@@ -428,8 +432,19 @@ def structured_ellipsoid(A: np.ndarray, H, z0, lam: float, Wobj: np.ndarray,
     c2 = np.zeros(pr2.nx)
     c2[:q] = np.where(ia == ib, 1.0, 2.0) * W[ia, ib]
     obj0 = float(c2 @ x)
+    hist = []
+
+    def stalled(xk) -> bool:
+        # the duality gap often stalls at a few % (a rounding floor) and the
+        # run ends in a numerical breakdown 10+ iterations later; the primal
+        # objective stops moving first (40 x 8 chain: 31 -> ~20 iterations,
+        # the same bound to 1e-4)
+        hist.append(float(c2 @ xk))
+        return len(hist) > ELLIPSOID_STALL_ITERS and \
+            hist[-1 - ELLIPSOID_STALL_ITERS] - hist[-1] <= ELLIPSOID_STALL * abs(hist[-1])
+
     r2_ = pr2.solve_pd(c2, x, tau0=pr2.nu() / max(obj0, 1e-300), max_iter=200,
-                    gap_tol=lambda v: ELLIPSOID_GAP * abs(v),
+                    gap_tol=lambda v: ELLIPSOID_GAP * abs(v), stop=stalled,
                     time_limit=max(1.0, time_limit - (time.process_time() - cpu0)))
     if r2_.x is not None:
         x = r2_.x
