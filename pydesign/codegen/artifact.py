@@ -167,7 +167,14 @@ class Artifact:
             state_bound=np.array([_num(b) for b in qd["state_bound"]], dtype=float),
             acc_bound=np.array([md.acc_bound for md in self.modes], dtype=object),
             ambient_runtime=self.ambient_runtime, ambient_const=int(qd["ambient_const"]),
-            estimate_index=self.estimate_index, realization=realization)
+            estimate_index=self.estimate_index, realization=realization,
+            y_offset=self.y_offset)
+
+    @property
+    def y_offset(self) -> int:
+        """Sensor offset in Q(f_T) the step subtracts from each reading
+        (``[sensor] offset``; 0 when the document has none)."""
+        return int(self.doc["quantized"].get("y_offset", 0))
 
 
 # --------------------------------------------------------------- writing
@@ -242,7 +249,10 @@ def design_doc(result, files: dict, backend: str = "fixed") -> dict:
                       "f_x": q.f_x, "f_u": q.f_u, "f_T": q.f_T, "fv": q.fv,
                       "ambient_runtime": bool(q.ambient_runtime), "ambient_const": int(q.ambient_const),
                       "estimate_index": int(q.estimate_index), "state_bound": q.state_bound,
-                      "dc_error_lsb": _dc_lsb(result)},
+                      "dc_error_lsb": _dc_lsb(result),
+                      # only when set: documents without an offset stay byte-identical
+                      **({"y_offset": int(q.y_offset), "y_offset_degC": float(mdl.sensor_offset)}
+                         if q.y_offset else {})},
         "design": {"method": d.method, "region": d.region.name,
                    "z_region": getattr(d.z_region, "name", None),
                    "P": d.P, "rho": d.rho, "warnings": list(d.warnings),
@@ -453,6 +463,9 @@ def _parse(doc: dict, where: str) -> Artifact:
         if not n or len(qd["f_x"]) != n or not isinstance(fv, list):
             raise _Malformed("f_x / fv do not match the states")
         nv = len(fv)
+        if not isinstance(qd.get("y_offset", 0), int) or isinstance(qd.get("y_offset", 0), bool) \
+                or not -(1 << 31) < qd.get("y_offset", 0) < (1 << 31):
+            raise _Malformed("y_offset must be an int32")
         key = "estimate"
         est = _int(doc["estimate"]["state_index"])
         if not 0 <= est < n:

@@ -351,6 +351,8 @@ def canonicalize(result) -> dict:
         "sensor": {"name": comment_text(mdl.sensor.name, 40),
                    "lo": _g(mdl.sensor.lo), "hi": _g(mdl.sensor.hi),
                    "qlo": str(yr[0]), "qhi": str(yr[1])},
+        "y_offset": ({"q": c_int(q.y_offset), "degc": _g(q.y_offset * 2.0 ** -int(q.f_T))}
+                     if q.y_offset else None),
         "ambient": {"runtime": bool(q.ambient_runtime), "name": comment_text(mdl.ambient.name, 40),
                     "value": _g(mdl.ambient_value), "q": c_int(q.ambient_const),
                     "lo": _g(mdl.ambient.lo), "hi": _g(mdl.ambient.hi)},
@@ -459,10 +461,13 @@ def canonicalize_real(result, backend: str = "float32") -> dict:
         np.zeros((len(vm), 0), dtype=dt)
     fy = (np.asarray(vy, dtype=np.float64) * 2.0 ** -int(q.f_T)).astype(dt)
     fy0 = dt(y0 * 2.0 ** -int(q.f_T))
-    tr = run_real(coef, q.estimate_index, fy0, vm, fu, fy, None if q.ambient_runtime else mdl.ambient_value)
+    off = q.y_offset * 2.0 ** -int(q.f_T) if q.y_offset else None
+    tr = run_real(coef, q.estimate_index, fy0, vm, fu, fy, None if q.ambient_runtime else mdl.ambient_value,
+                  off)
     ctx = dict(base, files=files, modes=modes, real=real, bits_t=bits_t, backend=backend,
                bench=backend in BENCH_BACKENDS, zero=c_real(0.0, real),
-               ambient=dict(base["ambient"], literal=amb_lit))
+               ambient=dict(base["ambient"], literal=amb_lit),
+               y_offset=None if off is None else {"literal": c_real(dt(off), real), "degc": _g(off)})
     ctx["test"] = {"steps": len(vm), "y0": c_real(fy0, real), "modes": [str(int(k)) for k in vm],
                    "u": [[c_real(v, real) for v in row] for row in fu] if q.n_api_inputs else
                    [[c_real(0.0, real)] for _ in vm],

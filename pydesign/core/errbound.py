@@ -357,8 +357,10 @@ def adversarial(q, model, es: ErrorSystem, N: int | None = None) -> Adversarial:
             u[:, j] = to_fixed_array(w[:, j], int(q.f_u[j]))
         if q.ambient_runtime:
             u[:, m] = to_fixed_array(w[:, m + 1], q.f_T)
-        y = to_fixed_array(w[:, m], q.f_T)
-        y0i = to_fixed(y0, q.f_T)
+        # w holds the observer's input y - offset: the readings add it back
+        off = int(getattr(q, "y_offset", 0))
+        y = to_fixed_array(w[:, m], q.f_T) + off
+        y0i = to_fixed(y0, q.f_T) + off
         tr = run_fixed(q, y0i, sig, u, y)
         uf = u[:, :m] * np.ldexp(1.0, -q.f_u.astype(int))
         af = (u[:, m] * 2.0 ** -q.f_T) if q.ambient_runtime else q.ambient_const * 2.0 ** -q.f_T

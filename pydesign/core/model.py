@@ -52,6 +52,10 @@ class SwitchedModel:
         element of ``u``) rather than the constant ``ambient_value``.
     ambient_value : float [degC], used when not ``ambient_runtime``.
     estimate_index : int, state whose absolute temperature is estimated.
+    sensor_offset : float [K], constant offset of the reading
+        (``[sensor] offset``) rounded to the spec's Q(f_T) grid, so that the
+        firmware subtracts exactly this value; the observer's input is
+        ``y - sensor_offset`` (range ``sensor.lo/hi - sensor_offset``).
     """
 
     mode_names: tuple
@@ -66,6 +70,7 @@ class SwitchedModel:
     ambient_runtime: bool
     ambient_value: float
     estimate_index: int = 0
+    sensor_offset: float = 0.0
 
     @property
     def n_modes(self) -> int:
@@ -202,4 +207,15 @@ def build(spec) -> SwitchedModel:
         ambient_runtime=amb.source == "runtime",
         ambient_value=amb.value,
         estimate_index=est,
+        sensor_offset=_offset_q(spec),
     )
+
+
+def _offset_q(spec) -> float:
+    """``[sensor] offset`` [K] rounded to the Q(f_T) grid of the spec's
+    fixed point (the value the integer observer subtracts exactly)."""
+    off = float(spec.sensor.offset)
+    if off == 0.0:
+        return 0.0
+    f = int(spec.fixed_point.temperature_frac_bits)
+    return float(np.round(off * 2.0 ** f) * 2.0 ** -f)

@@ -63,6 +63,9 @@ class Quantized:
         < 2**63 for every int32 input and every state in range).
     ambient_runtime : bool; ambient_const : int, Q(f_T) ambient if constant.
     estimate_index : int.
+    y_offset : int, Q(f_T) sensor offset subtracted (saturated to int32)
+        from every reading, ``init``'s included, before it enters ``v``
+        (``[sensor] offset``; 0: none).
     """
 
     state_width: int
@@ -84,6 +87,7 @@ class Quantized:
     ambient_const: int
     estimate_index: int
     realization: str = "shift"
+    y_offset: int = 0
 
     @property
     def n_modes(self) -> int:
@@ -129,14 +133,24 @@ def _vertices(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     return np.where(bits == 1, hi, lo)
 
 
+def y_range(model) -> tuple[float, float]:
+    """Range [degC] of the observer's sensor input ``y - offset`` for a
+    reading in the declared sensor range (the offset is on the Q(f_T)
+    grid, so the subtraction is exact)."""
+    off = float(getattr(model, "sensor_offset", 0.0))
+    return model.sensor.lo - off, model.sensor.hi - off
+
+
 def input_box(model) -> tuple[np.ndarray, np.ndarray]:
     """Declared ranges of ``w = [u, y, a]`` (m + 2,): ``(lo, hi)``. A
     constant ambient is the configured value (the firmware cannot see any
-    other), a runtime ambient its declared range."""
+    other), a runtime ambient its declared range; ``y`` is the observer's
+    input, the reading minus the sensor offset (:func:`y_range`)."""
     a_lo, a_hi = (model.ambient.lo, model.ambient.hi) if model.ambient_runtime else \
         (model.ambient_value, model.ambient_value)
-    lo = [s.lo for s in model.inputs] + [model.sensor.lo, a_lo]
-    hi = [s.hi for s in model.inputs] + [model.sensor.hi, a_hi]
+    y_lo, y_hi = y_range(model)
+    lo = [s.lo for s in model.inputs] + [y_lo, a_lo]
+    hi = [s.hi for s in model.inputs] + [y_hi, a_hi]
     return np.array(lo, float), np.array(hi, float)
 
 
@@ -1017,7 +1031,7 @@ def state_bounds(sampled, design, method: str = "ellipsoid") -> np.ndarray:
     sweep computes it once per design and passes it to :func:`quantize`)."""
     model = sampled.model
     F, G = observer_matrices(sampled, design)
-    return _state_bounds(F, G, *input_box(model), model.sensor.lo, model.sensor.hi, design, method)
+    return _state_bounds(F, G, *input_box(model), *y_range(model), design, method)
 
 
 def _state_bounds(F, G, lo, hi, y_lo, y_hi, design, method: str = "ellipsoid") -> np.ndarray:
@@ -1061,7 +1075,7 @@ def quantize(sampled, design, fp, heater_frac_bits=None, state_bound=None) -> Qu
     ws, wc, fT = fp.state_bits, fp.coef_bits, fp.temperature_frac_bits
     F, G = observer_matrices(sampled, design)
     lo, hi = input_box(model)
-    X = (_state_bounds(F, G, lo, hi, model.sensor.lo, model.sensor.hi, design, fp.state_bound)
+    X = (_state_bounds(F, G, lo, hi, *y_range(model), design, fp.state_bound)
          if state_bound is None else np.array(state_bound, dtype=float))
     if X.shape != (n,) or not np.all(np.isfinite(X) & (X > 0)):
         raise ValueError(f"state_bound must be {n} positive finite numbers")
@@ -1089,4 +1103,5 @@ def quantize(sampled, design, fp, heater_frac_bits=None, state_bound=None) -> Qu
         state_bound=X, acc_bound=accb,
         ambient_runtime=model.ambient_runtime, ambient_const=amb_const,
         estimate_index=model.estimate_index, realization="delta" if delta else "shift",
+        y_offset=to_fixed(float(getattr(model, "sensor_offset", 0.0)), fT),
     )

@@ -11,6 +11,10 @@
   (``pydesign generate --backend float32``): numpy float32 in the C code's
   operation order (also float64, for the bench's double implementation).
 
+Sensor offset (``[sensor] offset``, ``q.y_offset`` in Q(f_T)): every
+reading, ``init``'s ``y0`` included, enters as ``sat32(y - y_offset)``
+(a saturation is counted); 0 leaves the reading as it is.
+
 Trajectory convention (the same as the C trajectory harness): after
 ``init(y0)``, for k = 0..N-1 the estimate *before* step k is recorded
 (``est[k]`` is the estimate of the temperature at time ``t_k`` from data up
@@ -22,7 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .fixedpoint import INT32_MAX, INT32_MIN, requantize, round_shift, saturate_array
+from .fixedpoint import INT32_MAX, INT32_MIN, requantize, round_shift, saturate, saturate_array
 from .quantize import Quantized
 
 ERR_MODE = -1
@@ -44,10 +48,22 @@ class FixedTrace:
     status: np.ndarray
 
 
+def corrected(q: Quantized, y: int) -> tuple[int, int]:
+    """The observer's input ``sat32(y - y_offset)`` of a reading ``y``
+    (Q(f_T)); returns (value, saturations). C: ``pd_sat((int64_t)y -
+    OFFSET, 32u, &count)``, only when the offset is not 0."""
+    off = int(getattr(q, "y_offset", 0))
+    if off == 0:
+        return int(y), 0
+    v, c = saturate(int(y) - off, 32)
+    return v, int(c)
+
+
 def init_state(q: Quantized, y0: int) -> tuple[np.ndarray, int]:
-    """All states at the sensor reading ``y0`` (Q(f_T)); returns (x, sat)."""
+    """All states at the (offset-corrected) sensor reading ``y0`` (Q(f_T));
+    returns (x, sat)."""
     x = np.zeros(q.n_states, dtype=np.int64)
-    sat = 0
+    y0, sat = corrected(q, y0)
     for j in range(q.n_states):
         x[j], c = requantize(int(y0), q.f_T, int(q.f_x[j]), q.state_width)
         sat += int(c)
@@ -86,6 +102,11 @@ def run_fixed(q: Quantized, y0: int, modes: np.ndarray, u: np.ndarray,
     shift = q.shift.astype(np.int64)
     amb_const = np.int64(q.ambient_const)
     delta = q.realization == "delta"
+    off = int(getattr(q, "y_offset", 0))
+    if off:   # sat32(y - offset), as the C code does before using y
+        yc = y - off
+        sat_y = (yc < INT32_MIN) | (yc > INT32_MAX)
+        y = np.clip(yc, INT32_MIN, INT32_MAX)
     for k in range(N):
         xs[k] = x
         est[k] = estimate(q, x)
@@ -96,6 +117,8 @@ def run_fixed(q: Quantized, y0: int, modes: np.ndarray, u: np.ndarray,
         v[:n] = x
         v[n:n + m] = u[k, :m]
         v[n + m] = y[k]
+        if off and sat_y[k]:
+            sat += 1
         v[n + m + 1] = u[k, m] if q.ambient_runtime else amb_const
         acc = coef[mk] @ v
         inc = (acc + bias[mk]) >> shift[mk]
@@ -111,11 +134,14 @@ def run_float(q: Quantized, y0: float, modes: np.ndarray, u: np.ndarray,
 
     Physical units: u (N, m) heater powers, y (N,) [degC], a (N,) or a
     scalar ambient [degC]. Returns ``(est (N,), x (N + 1, n))`` with the
-    same before-step convention as :func:`run_fixed`."""
+    same before-step convention as :func:`run_fixed`; the sensor offset
+    (``q.y_offset``) is subtracted from ``y0`` and ``y`` (no saturation)."""
     modes = np.asarray(modes, dtype=np.int64)
     N, n = len(modes), q.n_states
     u = np.asarray(u, dtype=float).reshape(N, q.n_heaters)
-    y = np.asarray(y, dtype=float)
+    off = int(getattr(q, "y_offset", 0)) * 2.0 ** -q.f_T
+    y = np.asarray(y, dtype=float) - off
+    y0 = float(y0) - off
     a = np.broadcast_to(np.asarray(a, dtype=float), (N,))
     x = np.full(n, float(y0))
     xs = np.empty((N + 1, n))
@@ -154,7 +180,7 @@ def real_tables(F: np.ndarray, G: np.ndarray, dtype=np.float32) -> np.ndarray:
 
 
 def run_real(coef: np.ndarray, estimate_index: int, y0, modes: np.ndarray, u: np.ndarray,
-             y: np.ndarray, ambient=None) -> RealTrace:
+             y: np.ndarray, ambient=None, y_offset=None) -> RealTrace:
     """Bit-exact model of the float32 (or float64) C observer, in the
     C code's operation order, every operation rounded to ``coef.dtype``::
 
@@ -168,7 +194,10 @@ def run_real(coef: np.ndarray, estimate_index: int, y0, modes: np.ndarray, u: np
 
     coef : (M, n, nv) from :func:`real_tables`.  u : (N, nu) inputs in
     the C API order (heaters, then the ambient when it is a runtime
-    input); ``ambient`` : the constant ambient [degC] when it is not.
+    input); ``ambient`` : the constant ambient [degC] when it is not;
+    ``y_offset`` : the sensor offset [degC] (None: none), subtracted from
+    ``y0`` and every ``y`` in ``coef.dtype`` (one rounded operation, as the
+    C code's ``y - OFFSET``).
     Invalid modes return ERR_MODE and leave the state untouched."""
     dt = coef.dtype.type
     M, n, nv = coef.shape
@@ -177,6 +206,10 @@ def run_real(coef: np.ndarray, estimate_index: int, y0, modes: np.ndarray, u: np
     u = np.asarray(u, dtype=dt).reshape(N, -1)
     y = np.asarray(y, dtype=dt)
     cols = [np.ascontiguousarray(coef[:, :, j]) for j in range(nv)]   # (M, n) per operand
+    if y_offset is not None:
+        off = dt(y_offset)
+        y0 = dt(dt(y0) - off)
+        y = (y - off).astype(dt)
     x = np.full(n, dt(y0), dtype=dt)
     xs = np.empty((N + 1, n), dtype=dt)
     status = np.zeros(N, dtype=np.int64)
@@ -203,5 +236,5 @@ def run_real(coef: np.ndarray, estimate_index: int, y0, modes: np.ndarray, u: np
 
 
 # round_shift is re-exported for callers that mirror single operations.
-__all__ = ["FixedTrace", "ERR_MODE", "init_state", "estimate", "run_fixed", "run_float", "round_shift",
+__all__ = ["FixedTrace", "ERR_MODE", "corrected", "init_state", "estimate", "run_fixed", "run_float", "round_shift",
            "RealTrace", "real_tables", "run_real"]

@@ -199,11 +199,15 @@ class SensorAdc(_Strict):
 class Sensor(_Strict):
     """The temperature sensor: lag ``T`` [s] and DC gain ``gain`` [1]
     (``T dy/dt = gain * dtheta - y`` in deviations from ambient; eq. 5 has
-    ``gain = 1``; thermal models), its reading range [degC] (used for
-    the state bounds) and optionally its ADC (``adc``, :class:`SensorAdc`)."""
+    ``gain = 1``; thermal models), a constant ``offset`` [K] of the reading
+    (``reading = ambient + y + offset``; the observer's innovation uses the
+    reading minus the offset, rounded to Q(f_T); default 0), its reading
+    range [degC] (used for the state bounds) and optionally its ADC
+    (``adc``, :class:`SensorAdc`)."""
 
     T: Optional[Pos] = None
     gain: float = Field(default=1.0, gt=0.25, le=4.0, allow_inf_nan=False)
+    offset: float = Field(default=0.0, ge=-50.0, le=50.0, allow_inf_nan=False)
     min: Num = -20.0
     max: Num = 300.0
     adc: Optional[SensorAdc] = None
@@ -216,11 +220,13 @@ class Sensor(_Strict):
 
     @model_serializer(mode="wrap")
     def _dump(self, handler):
-        # no "adc" key when absent: the canonical dump (the hash of a dict
-        # spec) of a design without an ADC stays what it was
+        # no "adc" / "offset" key when absent / 0: the canonical dump (the
+        # hash of a dict spec) of a design without them stays what it was
         d = handler(self)
         if self.adc is None and isinstance(d, dict):
             d.pop("adc", None)
+        if self.offset == 0.0 and isinstance(d, dict):
+            d.pop("offset", None)
         return d
 
 

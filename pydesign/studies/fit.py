@@ -48,6 +48,8 @@ from pathlib import Path
 from typing import Callable, Sequence
 
 import numpy as np
+from scipy.optimize import least_squares
+from scipy.signal import lfilter
 
 from . import data as _data
 from . import identify as _identify
@@ -354,12 +356,18 @@ def _process_noise(sp, levels: dict, scale: float) -> list:
 
 
 def observer_spec(template, ir, T: float, g: float, disturbance: bool, region: dict,
-                  objective: str, levels: dict | None = None, noise_scale: float = 1.0):
-    """The design-file Spec of a fitted network with the sensor, disturbance
-    and observer settings (``levels``: :func:`noise_levels`, for "h2")."""
+                  objective: str, levels: dict | None = None, noise_scale: float = 1.0,
+                  offset: float = 0.0):
+    """The design-file Spec of a fitted network with the sensor (lag ``T``,
+    DC gain ``g``, ``offset`` [K]), disturbance and observer settings
+    (``levels``: :func:`noise_levels`, for "h2")."""
     raw = ir.spec.model_dump(exclude_none=True)
     raw["modes"] = [{k: v for k, v in m.items() if v not in ({}, [])} for m in raw["modes"]]
     raw["sensor"] = {**raw["sensor"], "T": float(T), "gain": float(g)}
+    if offset:
+        raw["sensor"]["offset"] = float(offset)
+    else:
+        raw["sensor"].pop("offset", None)
     if disturbance:
         raw["disturbance"] = {"node": ir.spec.thermal.nodes[0]}
     else:
@@ -407,6 +415,79 @@ def run_observer(F, G, e: int, lg) -> np.ndarray:
 
 def _val_rms(runs) -> float:
     return _score.score_logs(runs)["after_startup"]["rms"]
+
+
+# --------------------------------------------------------------------------
+# sensor model
+
+def sensor_pred(T: float, g: float, off: float, lg, Ts: float) -> np.ndarray:
+    """Reading predicted from the thermocouple: ``T dy/dt = g dtheta - y``
+    (deviations from ambient, theta held over each period, exact
+    discretization), ``reading = ambient + y + off``, started at the first
+    reading [degC] (L,)."""
+    d = lg.theta_true - lg.ambient
+    a = math.exp(-Ts / T)
+    y0 = float(lg.y[0] - lg.ambient[0] - off)
+    return lfilter([0.0, (1.0 - a) * g], [1.0, -a], d, zi=[y0])[0] + lg.ambient + off
+
+
+def fit_sensor_offset(logs, Ts: float, T_start: float, g_start: float = 1.0) -> tuple:
+    """Least-squares ``(T, g, off)`` of :func:`sensor_pred` on logs with the
+    thermocouple; the offset is bounded to +-10 K (a sensor reading further
+    off is a wiring or calibration fault, not a model parameter)."""
+    def res(p):
+        return np.concatenate([sensor_pred(math.exp(p[0]), p[1], p[2], lg, Ts) - lg.y for lg in logs])
+
+    s = least_squares(res, [math.log(T_start), g_start, 0.0],
+                      bounds=([math.log(Ts), 0.5, -10.0], [math.log(1e4), 1.5, 10.0]))
+    return float(math.exp(s.x[0])), float(s.x[1]), float(s.x[2])
+
+
+def select_sensor(train, fls, Ts: float, T_start: float) -> dict:
+    """The sensor model by validation: lag only (g = 1), lag + DC gain, lag
+    + DC gain + offset, each fitted on every fold's training part and scored
+    by the reading's RMS residual on its held-out part (pooled); the richer
+    model is kept only when it lowers that held-out RMS (else the simpler
+    one). The winner is refitted on all logs. Returns the ``sensor`` dict of
+    fit.json (``T_s``, ``gain``, ``offset``, ``model``, held-out RMS)."""
+    sf = _paper.fit_sensor(train, Ts, T_start)
+    res = {"unit": [], "gain": [], "offset": []}
+    for tr, ho in fls:
+        s = _paper.fit_sensor(tr, Ts, sf.T)
+        To, go, oo = fit_sensor_offset(tr, Ts, s.T, s.g)
+        for lg in ho:
+            res["unit"].append(sensor_pred(s.T_unit, 1.0, 0.0, lg, Ts) - lg.y)
+            res["gain"].append(sensor_pred(s.T, s.g, 0.0, lg, Ts) - lg.y)
+            res["offset"].append(sensor_pred(To, go, oo, lg, Ts) - lg.y)
+    rms = {k: _paper._rms(np.concatenate(v)) for k, v in res.items()}
+    model = "unit"
+    for k in ("gain", "offset"):   # each richer model must beat the simpler choice
+        if rms[k] < rms[model]:
+            model = k
+    if model == "offset":
+        T, g, off = fit_sensor_offset(train, Ts, sf.T, sf.g)
+        off = round(off, 3)   # a tidy design-file value (1 mK; the observer uses this one)
+    elif model == "gain":
+        T, g, off = sf.T, sf.g, 0.0
+    else:
+        T, g, off = sf.T_unit, 1.0, 0.0
+    return {"T_s": T, "gain": g, "offset": off, "fit": dataclasses.asdict(sf),
+            "validation_rms_unit": rms["unit"], "validation_rms_gain": rms["gain"],
+            "validation_rms_offset": rms["offset"], "model": model}
+
+
+def corrected(lg, g: float, off: float = 0.0):
+    """The log with the reading mapped back to the roller's scale:
+    ``ambient + (y - ambient - off) / g`` (the network fit's sensor model
+    has unit gain and no offset)."""
+    if off == 0.0:
+        return _paper._corrected(lg, g)
+    return dataclasses.replace(lg, y=lg.ambient + (lg.y - lg.ambient - off) / g)
+
+
+def minus_offset(lg, off: float):
+    """The log with the observer's input ``y - off`` as its reading."""
+    return lg if off == 0.0 else dataclasses.replace(lg, y=lg.y - off)
 
 
 # --------------------------------------------------------------------------
@@ -459,25 +540,17 @@ def fit(train_paths: Sequence[str | Path], config: str | Path | None = None,
 
     # 2. sensor
     t0 = time.perf_counter()
-    say("sensor fit (lag and DC gain)")
-    sf = _paper.fit_sensor(train, Ts, template.sensor.T or 4.0)
+    say("sensor fit (lag, DC gain, offset)")
     fold_kind, fls = folds(train, M)
-    res_gain, res_unit = [], []
-    for tr, ho in fls:
-        s = _paper.fit_sensor(tr, Ts, sf.T)
-        for lg in ho:
-            res_gain.append(_paper._sensor_pred(s.T, s.g, lg, Ts) - lg.y)
-            res_unit.append(_paper._sensor_pred(s.T_unit, 1.0, lg, Ts) - lg.y)
-    rg, ru = _paper._rms(np.concatenate(res_gain)), _paper._rms(np.concatenate(res_unit))
-    use_gain = rg < ru
-    T, g = (sf.T, sf.g) if use_gain else (sf.T_unit, 1.0)
-    sensor = {"T_s": T, "gain": g, "fit": dataclasses.asdict(sf), "validation_rms_gain": rg,
-              "validation_rms_unit": ru, "model": "gain" if use_gain else "unit"}
-    say(f"sensor: T = {T:.3f} s, gain = {g:.4f} (held-out reading RMS {rg:.3f} K with a DC gain, "
-        f"{ru:.3f} K without); folds: {fold_kind}")
+    sensor = select_sensor(train, fls, Ts, template.sensor.T or 4.0)
+    T, g, off = sensor["T_s"], sensor["gain"], sensor["offset"]
+    say(f"sensor: T = {T:.3f} s, gain = {g:.4f}, offset = {off:+.3f} K ({sensor['model']}; "
+        f"held-out reading RMS: unit {sensor['validation_rms_unit']:.3f} K, gain "
+        f"{sensor['validation_rms_gain']:.3f} K, gain+offset {sensor['validation_rms_offset']:.3f} K); "
+        f"folds: {fold_kind}")
     timings["sensor_s"] = time.perf_counter() - t0
     tm = _paper._with(template, sensor={"T": T})
-    corr = lambda logs: [_paper._corrected(lg, g) for lg in logs]   # noqa: E731
+    corr = lambda logs: [corrected(lg, g, off) for lg in logs]   # noqa: E731
 
     # 4. structure
     t0 = time.perf_counter()
@@ -508,12 +581,13 @@ def fit(train_paths: Sequence[str | Path], config: str | Path | None = None,
                 if c.objective == "h2" and lv is None:
                     lv = fold_levels[c.struct + (f,)] = noise_levels(ir, corr(tr), T, g, Ts)
                 sp = observer_spec(tmpl_of[c.layer], ir, T, g, c.disturbance, c.region,
-                                   c.objective, lv, c.noise_scale)
+                                   c.objective, lv, c.noise_scale, offset=off)
                 F, G, e = float_observer(sp)
             except DesignError as err:
                 c.note = f"fold {f + 1}: {str(err)[:160]}"
                 return c
-            fr = [(lg.t, lg.mode, run_observer(F, G, e, lg), lg.theta_true) for lg in ho]
+            fr = [(lg.t, lg.mode, run_observer(F, G, e, minus_offset(lg, off)), lg.theta_true)
+                  for lg in ho]
             per.append(_val_rms(fr))
             runs += fr
         c.score = _val_rms(runs)
@@ -640,7 +714,7 @@ def fit(train_paths: Sequence[str | Path], config: str | Path | None = None,
         try:
             lv = noise_levels(ir, corr(train), T, g, Ts) if c.objective == "h2" else None
             sp = observer_spec(tmpl_of[c.layer], ir, T, g, c.disturbance, c.region, c.objective,
-                               lv, c.noise_scale)
+                               lv, c.noise_scale, offset=off)
             txt = model_toml(sp, template, c, ir, sensor, train, fold_kind)
             res = _paper.run_design_text(txt, "model.toml")
         except DesignError as e:
@@ -662,10 +736,10 @@ def fit(train_paths: Sequence[str | Path], config: str | Path | None = None,
     for f, (tr, ho) in enumerate(fls):
         sp = observer_spec(tmpl_of[winner.layer], fold_models[winner.struct + (f,)], T, g,
                            winner.disturbance, winner.region, winner.objective,
-                           fold_levels.get(winner.struct + (f,)), winner.noise_scale)
+                           fold_levels.get(winner.struct + (f,)), winner.noise_scale, offset=off)
         F, G, e = float_observer(sp)
         for lg in ho:
-            est = run_observer(F, G, e, lg)
+            est = run_observer(F, G, e, minus_offset(lg, off))
             val_runs.append((lg.t, lg.mode, est, lg.theta_true))
             traces[lg.name] = {"t": lg.t, "mode": lg.mode, "theta": lg.theta_true, "y": lg.y,
                                "est": est}
@@ -699,8 +773,9 @@ def model_toml(sp, template, c: Candidate, ir, sensor: dict, train, fold_kind: s
         if k in doc:
             out[k] = doc[k]
     header = [f"Made by pydesign fit from {', '.join(lg.name for lg in train)} (training logs only).",
-              f"Sensor: T dy/dt = gain * dtheta - y, T = {sensor['T_s']:.4g} s, gain = "
-              f"{sensor['gain']:.4g} ({sensor['model']} chosen on held-out folds).",
+              f"Sensor: T dy/dt = gain * dtheta - y, reading = ambient + y + offset, T = "
+              f"{sensor['T_s']:.4g} s, gain = {sensor['gain']:.4g}, offset = "
+              f"{sensor.get('offset', 0.0):.4g} K ({sensor['model']} chosen on held-out folds).",
               f"Chosen by validation ({fold_kind}, RMS after the first 60 s of each held-out log): "
               f"N = {c.nodes} nodes{' (node 0 a surface layer on the heated body)' if c.layer else ''}, "
               f"per-mode overrides: {c.overrides}, disturbance state: "
@@ -765,9 +840,11 @@ def report_html(fr: FitResult) -> str:
              f"{'CERTIFIED' if cert.certified else 'NOT CERTIFIED'}; fixed-vs-float bound "
              f"{cert.estimate_error_bound:.3g} K.")
     s = fr.sensor
-    rep.text(f"Sensor: T = {s['T_s']:.4g} s, DC gain {s['gain']:.4g} ({s['model']}; held-out "
-             f"reading RMS {s['validation_rms_gain']:.3f} K with a DC gain vs "
-             f"{s['validation_rms_unit']:.3f} K without).")
+    rep.text(f"Sensor: T = {s['T_s']:.4g} s, DC gain {s['gain']:.4g}, offset "
+             f"{s.get('offset', 0.0):+.3f} K ({s['model']}; held-out reading RMS: lag only "
+             f"{s['validation_rms_unit']:.3f} K, with a DC gain {s['validation_rms_gain']:.3f} K, "
+             f"with a DC gain and an offset {s.get('validation_rms_offset', math.nan):.3f} K; a "
+             f"richer model is kept only when it lowers the held-out RMS).")
     rep.heading("Validation errors per mode (held-out folds, after start-up) [K]")
     rows = [["pooled", vs["after_startup"]["rms"], vs["after_startup"]["mean"],
              vs["after_startup"]["max"], raw["after_startup"]["rms"]]]

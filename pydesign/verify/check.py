@@ -395,7 +395,8 @@ def reference_real(art: Artifact):
     dtype = np.float64 if art.backend == "double" else np.float32
     coef = real_tables([md.F for md in art.modes], [md.G for md in art.modes], dtype)
     amb = None if art.ambient_runtime else art.ambient_value
-    return lambda y0, modes, u, y: run_real(coef, art.estimate_index, y0, modes, u, y, amb)
+    off = art.y_offset * 2.0 ** -int(art.doc["quantized"]["f_T"]) if art.y_offset else None
+    return lambda y0, modes, u, y: run_real(coef, art.estimate_index, y0, modes, u, y, amb, off)
 
 
 def check_real(out_dir, n_random: int = 100000, seed: int = 0, host=None) -> CheckReport:

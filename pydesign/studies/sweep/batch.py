@@ -68,6 +68,20 @@ def simulate_batch(qs, modes: np.ndarray, w: np.ndarray, y0: np.ndarray, F=None,
                 q.estimate_index) != (n, M, q0.f_T, fu0, q0.ambient_runtime, q0.ambient_const,
                                       q0.estimate_index):
             raise ValueError("simulate_batch: points must share the model and input formats")
+    off = int(getattr(q0, "y_offset", 0))
+    if any(int(getattr(q, "y_offset", 0)) != off for q in qs):
+        raise ValueError("simulate_batch: points must share the sensor offset")
+    if off:   # the step's input is sat32(y - offset) (reference.run_fixed); init_state does y0
+        m_y = w.shape[-1] - 2
+        w = np.array(w, dtype=np.int64, copy=True)
+        w[..., m_y] -= off
+        if w[..., m_y].min() < INT32_MIN or w[..., m_y].max() > INT32_MAX:
+            raise ValueError("simulate_batch: a reading minus the sensor offset leaves int32")
+        if w_phys is not None:
+            w_phys = np.array(w_phys, dtype=float, copy=True)
+            w_phys[..., m_y] -= off * 2.0 ** -q0.f_T
+        if y0_phys is not None:
+            y0_phys = np.asarray(y0_phys, float) - off * 2.0 ** -q0.f_T
     W4 = w if per_point else w[None]                                   # (P or 1, B, K, nw)
     if modes.size and (modes.min() < 0 or modes.max() >= M):
         raise ValueError("simulate_batch: invalid mode ids")

@@ -1,0 +1,153 @@
+"""``[sensor] offset``: schema, model, the integer / float references, the
+generated C (fixed and float32) bit for bit, design.json, and fit's choice
+of the sensor model by held-out validation."""
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+
+import numpy as np
+import pytest
+
+from pydesign.codegen import emit
+from pydesign.core import model as _model, pipeline, spec as _spec
+from pydesign.core.fixedpoint import INT32_MAX, INT32_MIN, to_fixed
+from pydesign.core.reference import run_fixed, run_float
+from pydesign.errors import DesignError
+from pydesign.studies import fit
+from pydesign.studies.data import Log
+from pydesign.verify import check
+from pydesign.verify.check import load_quantized
+from synthetic import FUSER_TOML, synthetic_result
+
+OFF = 1.37   # K, not on the Q16 grid: the model rounds it
+
+
+def _with_offset(text: str, off) -> str:
+    return text.replace("[sensor]\n", f"[sensor]\noffset = {off}\n", 1)
+
+
+def test_spec_accepts_offset_and_model_rounds_it_to_q_fT():
+    text = FUSER_TOML.read_text()
+    sp = _spec.parse(_with_offset(text, OFF), "off.toml")
+    assert sp.sensor.offset == OFF
+    mdl = _model.build(sp)
+    f = sp.fixed_point.temperature_frac_bits
+    assert mdl.sensor_offset == to_fixed(OFF, f) * 2.0 ** -f != OFF
+    assert abs(mdl.sensor_offset - OFF) <= 2.0 ** -(f + 1)
+    # absent / 0: no key in the canonical dump, so existing hashes stay
+    sp0 = _spec.parse(text, "fuser.toml")
+    assert "offset" not in sp0.model_dump()["sensor"] and _model.build(sp0).sensor_offset == 0.0
+    assert _spec.parse(_with_offset(text, 0.0), "z.toml").model_dump() == sp0.model_dump()
+
+
+@pytest.mark.parametrize("bad", ["60.0", "-50.5", "nan", "inf", '"1.0"'])
+def test_spec_rejects_bad_offset(bad):
+    with pytest.raises(DesignError, match="offset"):
+        _spec.parse(_with_offset(FUSER_TOML.read_text(), bad), "bad.toml")
+
+
+def test_reference_offset_is_a_shift_of_the_reading():
+    """run_fixed / run_float with y_offset k on readings y + k equal the
+    offset-free observer on y (no saturation in range); an int32 extreme
+    minus the offset saturates and is counted."""
+    q = synthetic_result(coef_width=16).quantized
+    k = to_fixed(OFF, q.f_T)
+    qk = dataclasses.replace(q, y_offset=k)
+    rng = np.random.default_rng(3)
+    N = 400
+    modes = rng.integers(0, q.n_modes, size=N)
+    u = rng.integers(0, 300 << q.f_u[0], size=(N, q.n_api_inputs))
+    y = rng.integers(20 << q.f_T, 200 << q.f_T, size=N)
+    y0 = int(y[0])
+    a, b = run_fixed(q, y0, modes, u, y), run_fixed(qk, y0 + k, modes, u, y + k)
+    assert np.array_equal(a.est, b.est) and np.array_equal(a.x, b.x) and a.sat_count == b.sat_count
+    uf, yf = u * 2.0 ** -q.f_u[0], y * 2.0 ** -q.f_T
+    fa, _ = run_float(q, yf[0], modes, uf, yf, 25.0)
+    fb, _ = run_float(qk, yf[0] + k * 2.0 ** -q.f_T, modes, uf, yf + k * 2.0 ** -q.f_T, 25.0)
+    assert np.allclose(fa, fb, rtol=0, atol=1e-9)
+    neg = dataclasses.replace(q, y_offset=-k)
+    tr = run_fixed(neg, INT32_MAX, modes[:3], u[:3], np.full(3, INT32_MAX))
+    tr0 = run_fixed(q, INT32_MAX, modes[:3], u[:3], np.full(3, INT32_MAX))
+    assert tr.sat_count == tr0.sat_count + 4      # init + three steps: INT32_MAX + k saturates
+
+
+@pytest.fixture(scope="module")
+def offset_result():
+    text = _with_offset(FUSER_TOML.read_text(), OFF)
+    sp = _spec.parse(text, "off.toml")
+    return pipeline.run(sp, hashlib.sha256(text.encode()).hexdigest(), "off.toml")
+
+
+def test_pipeline_with_offset_certifies_and_shifts_the_input_box(offset_result):
+    res = offset_result
+    q = res.quantized
+    assert res.certificate.certified and q.y_offset == to_fixed(OFF, q.f_T) != 0
+    from pydesign.core.quantize import input_box
+    lo, hi = input_box(res.model)
+    m = res.model.n_inputs
+    assert (lo[m], hi[m]) == (res.model.sensor.lo - res.model.sensor_offset,
+                              res.model.sensor.hi - res.model.sensor_offset)
+
+
+@pytest.mark.parametrize("backend", ["fixed", "float32"])
+def test_generated_c_with_offset_is_bit_exact(offset_result, tmp_path, backend):
+    out = emit.write(offset_result, tmp_path / "o", backend=backend)
+    hdr = (out / f"{offset_result.prefix}.h").read_text()
+    src = (out / f"{offset_result.prefix}.c").read_text()
+    if backend == "fixed":
+        assert f"_Y_OFFSET ((int32_t){offset_result.quantized.y_offset})" in hdr
+        assert load_quantized(out).y_offset == offset_result.quantized.y_offset
+    else:
+        assert "y - " in src
+    rep = check.check(out, n_random=20_000)
+    assert rep.ok and rep.mismatches == 0, rep.verdict
+
+
+def test_synthetic_offset_saturation_path_bit_exact(tmp_path):
+    """Random tables, a large offset: sat32(y - offset) saturates on the
+    int32 extremes of the check's trajectories; C == reference."""
+    res = synthetic_result(coef_width=16, kind="random", state_width=24)
+    k = 1 << 29
+    res = dataclasses.replace(res, quantized=dataclasses.replace(res.quantized, y_offset=k),
+                              model=dataclasses.replace(res.model, sensor_offset=k * 2.0 ** -16))
+    out = emit.write(res, tmp_path / "o")
+    rep = check.check(out, n_random=20_000)
+    assert rep.ok and rep.mismatches == 0 and rep.saturations > 0, rep.verdict
+
+
+# --------------------------------------------------------------- fit's choice
+
+def _sensor_logs(off: float, seed: int, n: int = 6000, Ts: float = 0.1, T: float = 3.0,
+                 g: float = 0.98):
+    """Two synthetic logs: a thermocouple with steps at several levels and
+    the reading ``ambient + off + lag(g dtheta)`` + white noise, quantized."""
+    rng = np.random.default_rng(seed)
+    logs = []
+    for i in range(2):
+        t = np.arange(n) * Ts
+        lev = np.repeat(rng.uniform(40.0, 160.0, size=n // 300 + 1), 300)[:n]
+        amb = np.full(n, 22.0)
+        theta = amb + lev
+        a = np.exp(-Ts / T)
+        d = np.empty(n)
+        d[0] = g * lev[0]
+        for j in range(1, n):
+            d[j] = a * d[j - 1] + (1 - a) * g * lev[j - 1]
+        y = np.round((amb + off + d + rng.normal(0, 0.3, n)) / 0.125) * 0.125
+        logs.append(Log(name=f"s{seed}_{i}", t=t, mode=np.zeros(n, np.int64), u=np.zeros((n, 1)),
+                        y=y, ambient=amb, theta_true=theta, columns=()))
+    return logs
+
+
+@pytest.mark.parametrize("off,want", [(1.5, "offset"), (0.0, "gain")])
+def test_fit_keeps_the_offset_only_when_validation_wants_it(off, want):
+    logs = _sensor_logs(off, seed=5)
+    _, fls = fit.folds(logs, 1)
+    s = fit.select_sensor(logs, fls, 0.1, 4.0)
+    assert s["model"] == want, s
+    if want == "offset":
+        assert abs(s["offset"] - off) < 0.3 and abs(s["T_s"] - 3.0) < 0.2
+        assert s["validation_rms_offset"] < s["validation_rms_gain"]
+    else:
+        assert s["offset"] == 0.0 and s["validation_rms_offset"] >= s["validation_rms_gain"]
