@@ -174,7 +174,8 @@ def build(spec) -> SwitchedModel:
     if spec.thermal is not None:
         th = spec.thermal
         dist = spec.disturbance.node if spec.disturbance is not None else None
-        mats = [_thermal_mode(th, m, spec.sensor.T, spec.sensor.gain, dist) for m in spec.modes]
+        mats = [_thermal_mode(th, m, m.sensor_T if m.sensor_T is not None else spec.sensor.T,
+                              spec.sensor.gain, dist) for m in spec.modes]
         states = tuple(th.nodes) + ("sensor",) + ((f"{dist}_flux",) if dist else ())
         inputs = tuple(SignalRange(h.name, h.unit, h.min, h.max) for h in th.heaters)
         Cmat = np.zeros((1, len(states)))

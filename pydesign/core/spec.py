@@ -156,8 +156,10 @@ class StateSpace(_Strict):
 
 class Mode(_Strict):
     """An operation mode. Thermal models may override per node ``C``,
-    ``loss``, ``heater_gain`` and add/replace ``couplings``; raw models give
-    ``A`` (n x n, 1/s) and ``B`` (n x m)."""
+    ``loss``, ``heater_gain``, add/replace ``couplings`` and give the
+    sensor lag in this mode ``sensor_T`` [s] (default ``[sensor] T``: a
+    thermistor whose contact with the roller changes with the mode, e.g.
+    rotating); raw models give ``A`` (n x n, 1/s) and ``B`` (n x m)."""
 
     name: str
     C: dict[str, Pos] = {}
@@ -166,8 +168,18 @@ class Mode(_Strict):
     couplings: list[Coupling] = []
     A: Optional[list[list[Num]]] = None
     B: Optional[list[list[Num]]] = None
+    sensor_T: Optional[Pos] = None
 
     _n = field_validator("name")(_ident)
+
+    @model_serializer(mode="wrap")
+    def _dump(self, handler):
+        # no "sensor_T" key when absent: the canonical dump (the hash of a
+        # dict spec) of a design without per-mode sensor lags stays the same
+        d = handler(self)
+        if self.sensor_T is None and isinstance(d, dict):
+            d.pop("sensor_T", None)
+        return d
 
     @field_validator("A", "B")
     @classmethod
@@ -392,7 +404,7 @@ class Spec(_Strict):
             ss = self.statespace
             n, mi = len(ss.states), len(ss.inputs)
             for m in self.modes:
-                if m.C or m.loss or m.heater_gain or m.couplings:
+                if m.C or m.loss or m.heater_gain or m.couplings or m.sensor_T is not None:
                     raise ValueError(f"mode {m.name}: thermal overrides need a [thermal] model")
                 if m.A is None or m.B is None:
                     raise ValueError(f"mode {m.name}: A and B are required for a [statespace] model")

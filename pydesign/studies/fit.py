@@ -357,12 +357,17 @@ def _process_noise(sp, levels: dict, scale: float) -> list:
 
 def observer_spec(template, ir, T: float, g: float, disturbance: bool, region: dict,
                   objective: str, levels: dict | None = None, noise_scale: float = 1.0,
-                  offset: float = 0.0):
+                  offset: float = 0.0, T_modes: Sequence | None = None):
     """The design-file Spec of a fitted network with the sensor (lag ``T``,
-    DC gain ``g``, ``offset`` [K]), disturbance and observer settings
-    (``levels``: :func:`noise_levels`, for "h2")."""
+    DC gain ``g``, ``offset`` [K], per-mode lags ``T_modes`` (mode id ->
+    s or None) as ``[[modes]] sensor_T``), disturbance and observer
+    settings (``levels``: :func:`noise_levels`, for "h2")."""
     raw = ir.spec.model_dump(exclude_none=True)
     raw["modes"] = [{k: v for k, v in m.items() if v not in ({}, [])} for m in raw["modes"]]
+    for k, m in enumerate(raw["modes"]):
+        m.pop("sensor_T", None)
+        if T_modes is not None and T_modes[k] is not None:
+            m["sensor_T"] = float(T_modes[k])
     raw["sensor"] = {**raw["sensor"], "T": float(T), "gain": float(g)}
     if offset:
         raw["sensor"]["offset"] = float(offset)
@@ -443,37 +448,122 @@ def fit_sensor_offset(logs, Ts: float, T_start: float, g_start: float = 1.0) -> 
     return float(math.exp(s.x[0])), float(s.x[1]), float(s.x[2])
 
 
-def select_sensor(train, fls, Ts: float, T_start: float) -> dict:
-    """The sensor model by validation: lag only (g = 1), lag + DC gain, lag
-    + DC gain + offset, each fitted on every fold's training part and scored
-    by the reading's RMS residual on its held-out part (pooled); the richer
-    model is kept only when it lowers that held-out RMS (else the simpler
-    one). The winner is refitted on all logs. Returns the ``sensor`` dict of
-    fit.json (``T_s``, ``gain``, ``offset``, ``model``, held-out RMS)."""
+MIN_SENSOR_S = 10.0        # a mode needs this much training data for its own sensor lag
+
+
+def sensor_pred_modes(Tm: np.ndarray, g: float, off: float, lg, Ts: float) -> np.ndarray:
+    """:func:`sensor_pred` with a lag per mode, ``Tm`` (M,) [s] (exact
+    discretization of each sample in the mode of that sample) [degC] (L,)."""
+    d = lg.theta_true - lg.ambient
+    a = np.exp(-Ts / np.asarray(Tm, float))[lg.mode.astype(int)]
+    y = np.empty(len(d))
+    y[0] = float(lg.y[0] - lg.ambient[0] - off)
+    # piecewise-constant mode: one IIR filter per segment
+    cut = np.flatnonzero(np.diff(lg.mode)) + 1
+    starts = np.concatenate([[0], cut])
+    ends = np.concatenate([cut, [len(d)]])
+    prev = y[0]
+    for s0, s1 in zip(starts, ends):
+        ak = float(a[s0])
+        # z[j] = y[s0 + j + 1] = a y[s0 + j] + (1 - a) g d[s0 + j]
+        z, _ = lfilter([1.0], [1.0, -ak], (1.0 - ak) * g * d[s0:s1], zi=[ak * prev])
+        y[s0] = prev
+        if s1 - s0 > 1:
+            y[s0 + 1:s1] = z[:-1]
+        prev = float(z[-1])
+    return y + lg.ambient + off
+
+
+def fit_sensor_modes(logs, Ts: float, n_modes: int, T_start: float, g_start: float = 1.0,
+                     with_offset: bool = False, T_base: float | None = None) -> tuple:
+    """Least-squares per-mode sensor lags (modes with at least
+    ``MIN_SENSOR_S`` of data in ``logs``), one DC gain and optionally an
+    offset. A mode with less data keeps ``T_base`` (default ``T_start``).
+    Returns ``(Tm (n_modes,), g, off, own)`` with ``own`` the modes that got
+    their own lag."""
+    dt = Ts
+    sec = np.zeros(n_modes)
+    for lg in logs:
+        sec += np.bincount(lg.mode.astype(int), minlength=n_modes)[:n_modes] * dt
+    own = [k for k in range(n_modes) if sec[k] >= MIN_SENSOR_S]
+    Tb = float(T_base if T_base is not None else T_start)
+
+    def unpack(p):
+        Tm = np.full(n_modes, Tb)
+        Tm[own] = np.exp(p[:len(own)])
+        return Tm, p[len(own)], (p[len(own) + 1] if with_offset else 0.0)
+
+    def res(p):
+        Tm, g, off = unpack(p)
+        return np.concatenate([sensor_pred_modes(Tm, g, off, lg, Ts) - lg.y for lg in logs])
+
+    x0 = [math.log(T_start)] * len(own) + [g_start] + ([0.0] if with_offset else [])
+    lo = [math.log(Ts)] * len(own) + [0.5] + ([-10.0] if with_offset else [])
+    hi = [math.log(1e4)] * len(own) + [1.5] + ([10.0] if with_offset else [])
+    s = least_squares(res, x0, bounds=(lo, hi))
+    Tm, g, off = unpack(s.x)
+    return Tm, float(g), float(off), own
+
+
+SENSOR_MODELS = ("unit", "gain", "offset", "mode_lag", "mode_lag+offset")   # simplest first
+
+
+def select_sensor(train, fls, Ts: float, T_start: float, n_modes: int | None = None,
+                  models: Sequence[str] = SENSOR_MODELS) -> dict:
+    """The sensor model by validation, ``models`` simplest first: lag only
+    (g = 1), lag + DC gain, + offset, a lag per mode + DC gain
+    (``[[modes]] sensor_T``), the same + offset. Each is fitted on every
+    fold's training part and scored by the reading's RMS residual on its
+    held-out part (pooled over the folds); a richer model wins only with a
+    lower held-out RMS than every simpler one. The winner is refitted on all
+    logs. Returns the ``sensor`` dict of fit.json (``T_s`` the common lag,
+    also the lag of modes without their own; ``T_modes`` per mode id or
+    None, ``gain``, ``offset``, ``model``, held-out RMS per model)."""
+    if n_modes is None:
+        n_modes = int(max(int(lg.mode.max()) for lg in train)) + 1
     sf = _paper.fit_sensor(train, Ts, T_start)
-    res = {"unit": [], "gain": [], "offset": []}
+    res = {k: [] for k in models}
     for tr, ho in fls:
         s = _paper.fit_sensor(tr, Ts, sf.T)
-        To, go, oo = fit_sensor_offset(tr, Ts, s.T, s.g)
+        preds = {}
+        if "unit" in res:
+            preds["unit"] = lambda lg: sensor_pred(s.T_unit, 1.0, 0.0, lg, Ts)
+        if "gain" in res:
+            preds["gain"] = lambda lg: sensor_pred(s.T, s.g, 0.0, lg, Ts)
+        if "offset" in res:
+            To, go, oo = fit_sensor_offset(tr, Ts, s.T, s.g)
+            preds["offset"] = lambda lg, To=To, go=go, oo=oo: sensor_pred(To, go, oo, lg, Ts)
+        for k in ("mode_lag", "mode_lag+offset"):
+            if k in res:
+                Tm, gm, om, _ = fit_sensor_modes(tr, Ts, n_modes, s.T, s.g, k.endswith("offset"),
+                                                 T_base=s.T)
+                preds[k] = lambda lg, Tm=Tm, gm=gm, om=om: sensor_pred_modes(Tm, gm, om, lg, Ts)
         for lg in ho:
-            res["unit"].append(sensor_pred(s.T_unit, 1.0, 0.0, lg, Ts) - lg.y)
-            res["gain"].append(sensor_pred(s.T, s.g, 0.0, lg, Ts) - lg.y)
-            res["offset"].append(sensor_pred(To, go, oo, lg, Ts) - lg.y)
+            for k, f in preds.items():
+                res[k].append(f(lg) - lg.y)
     rms = {k: _paper._rms(np.concatenate(v)) for k, v in res.items()}
-    model = "unit"
-    for k in ("gain", "offset"):   # each richer model must beat the simpler choice
+    model = models[0]
+    for k in models[1:]:   # each richer model must beat the best simpler one
         if rms[k] < rms[model]:
             model = k
-    if model == "offset":
-        T, g, off = fit_sensor_offset(train, Ts, sf.T, sf.g)
-        off = round(off, 3)   # a tidy design-file value (1 mK; the observer uses this one)
+    T_modes = None
+    if model == "unit":
+        T, g, off = sf.T_unit, 1.0, 0.0
     elif model == "gain":
         T, g, off = sf.T, sf.g, 0.0
+    elif model == "offset":
+        T, g, off = fit_sensor_offset(train, Ts, sf.T, sf.g)
     else:
-        T, g, off = sf.T_unit, 1.0, 0.0
-    return {"T_s": T, "gain": g, "offset": off, "fit": dataclasses.asdict(sf),
-            "validation_rms_unit": rms["unit"], "validation_rms_gain": rms["gain"],
-            "validation_rms_offset": rms["offset"], "model": model}
+        Tm, g, off, own = fit_sensor_modes(train, Ts, n_modes, sf.T, sf.g,
+                                           model.endswith("offset"), T_base=sf.T)
+        T = sf.T   # the network fit's lag and that of modes without data of their own
+        T_modes = [float(f"{Tm[k]:.5g}") if k in own else None for k in range(n_modes)]
+    off = round(off, 3)   # a tidy design-file value (1 mK; the observer uses this one)
+    return {"T_s": T, "gain": g, "offset": off, "T_modes": T_modes, "fit": dataclasses.asdict(sf),
+            "validation_rms": rms, "model": model,
+            "validation_rms_unit": rms.get("unit", math.nan),
+            "validation_rms_gain": rms.get("gain", math.nan),
+            "validation_rms_offset": rms.get("offset", math.nan)}
 
 
 def corrected(lg, g: float, off: float = 0.0):
@@ -542,12 +632,14 @@ def fit(train_paths: Sequence[str | Path], config: str | Path | None = None,
     t0 = time.perf_counter()
     say("sensor fit (lag, DC gain, offset)")
     fold_kind, fls = folds(train, M)
-    sensor = select_sensor(train, fls, Ts, template.sensor.T or 4.0)
-    T, g, off = sensor["T_s"], sensor["gain"], sensor["offset"]
-    say(f"sensor: T = {T:.3f} s, gain = {g:.4f}, offset = {off:+.3f} K ({sensor['model']}; "
-        f"held-out reading RMS: unit {sensor['validation_rms_unit']:.3f} K, gain "
-        f"{sensor['validation_rms_gain']:.3f} K, gain+offset {sensor['validation_rms_offset']:.3f} K); "
-        f"folds: {fold_kind}")
+    sensor = select_sensor(train, fls, Ts, template.sensor.T or 4.0, M)
+    T, g, off, Tm = sensor["T_s"], sensor["gain"], sensor["offset"], sensor["T_modes"]
+    say(f"sensor: T = {T:.3f} s"
+        + (" (per mode " + ", ".join(f"{mode_names[k]} {v:.3f}" for k, v in enumerate(Tm)
+                                     if v is not None) + ")" if Tm else "")
+        + f", gain = {g:.4f}, offset = {off:+.3f} K (chosen: {sensor['model']}; held-out reading "
+        f"RMS " + ", ".join(f"{k} {v:.3f} K" for k, v in sensor["validation_rms"].items())
+        + f"); folds: {fold_kind}")
     timings["sensor_s"] = time.perf_counter() - t0
     tm = _paper._with(template, sensor={"T": T})
     corr = lambda logs: [corrected(lg, g, off) for lg in logs]   # noqa: E731
@@ -581,7 +673,7 @@ def fit(train_paths: Sequence[str | Path], config: str | Path | None = None,
                 if c.objective == "h2" and lv is None:
                     lv = fold_levels[c.struct + (f,)] = noise_levels(ir, corr(tr), T, g, Ts)
                 sp = observer_spec(tmpl_of[c.layer], ir, T, g, c.disturbance, c.region,
-                                   c.objective, lv, c.noise_scale, offset=off)
+                                   c.objective, lv, c.noise_scale, offset=off, T_modes=Tm)
                 F, G, e = float_observer(sp)
             except DesignError as err:
                 c.note = f"fold {f + 1}: {str(err)[:160]}"
@@ -714,7 +806,7 @@ def fit(train_paths: Sequence[str | Path], config: str | Path | None = None,
         try:
             lv = noise_levels(ir, corr(train), T, g, Ts) if c.objective == "h2" else None
             sp = observer_spec(tmpl_of[c.layer], ir, T, g, c.disturbance, c.region, c.objective,
-                               lv, c.noise_scale, offset=off)
+                               lv, c.noise_scale, offset=off, T_modes=Tm)
             txt = model_toml(sp, template, c, ir, sensor, train, fold_kind)
             res = _paper.run_design_text(txt, "model.toml")
         except DesignError as e:
@@ -736,7 +828,8 @@ def fit(train_paths: Sequence[str | Path], config: str | Path | None = None,
     for f, (tr, ho) in enumerate(fls):
         sp = observer_spec(tmpl_of[winner.layer], fold_models[winner.struct + (f,)], T, g,
                            winner.disturbance, winner.region, winner.objective,
-                           fold_levels.get(winner.struct + (f,)), winner.noise_scale, offset=off)
+                           fold_levels.get(winner.struct + (f,)), winner.noise_scale, offset=off,
+                           T_modes=Tm)
         F, G, e = float_observer(sp)
         for lg in ho:
             est = run_observer(F, G, e, minus_offset(lg, off))
@@ -775,7 +868,9 @@ def model_toml(sp, template, c: Candidate, ir, sensor: dict, train, fold_kind: s
     header = [f"Made by pydesign fit from {', '.join(lg.name for lg in train)} (training logs only).",
               f"Sensor: T dy/dt = gain * dtheta - y, reading = ambient + y + offset, T = "
               f"{sensor['T_s']:.4g} s, gain = {sensor['gain']:.4g}, offset = "
-              f"{sensor.get('offset', 0.0):.4g} K ({sensor['model']} chosen on held-out folds).",
+              f"{sensor.get('offset', 0.0):.4g} K"
+              + (" (per-mode lags: [[modes]] sensor_T)" if sensor.get("T_modes") else "")
+              + f" ({sensor['model']} chosen on held-out folds).",
               f"Chosen by validation ({fold_kind}, RMS after the first 60 s of each held-out log): "
               f"N = {c.nodes} nodes{' (node 0 a surface layer on the heated body)' if c.layer else ''}, "
               f"per-mode overrides: {c.overrides}, disturbance state: "
