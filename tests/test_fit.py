@@ -160,6 +160,9 @@ def test_fit_writes_a_design_file_generate_reproduces(small_fit, tmp_path):
     sp = _spec.parse((out / "model.toml").read_text())
     assert sp.sensor.gain == pytest.approx(fr.sensor["gain"], rel=1e-5)
     assert 0.9 < sp.sensor.gain < 1.0                      # the public thermistor reads low
+    assert sp.sensor.offset == fr.sensor["offset"]         # the sensor model validation chose
+    assert [m.sensor_T for m in sp.modes] == (fr.sensor["T_modes"] or [None] * len(sp.modes))
+    assert fr.result.quantized.y_offset == round(sp.sensor.offset * 2 ** fr.result.quantized.f_T)
     assert cli.main(["generate", str(out / "model.toml"), "--out", str(tmp_path / "g")]) == 0
     files = [f for f in (out / fr.result.prefix).iterdir() if f.is_file()]
     assert {f.name for f in files} >= {f"{fr.result.prefix}.c", f"{fr.result.prefix}.h", "design.json"}

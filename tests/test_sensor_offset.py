@@ -118,24 +118,26 @@ def test_synthetic_offset_saturation_path_bit_exact(tmp_path):
 
 # --------------------------------------------------------------- fit's choice
 
-def _sensor_logs(off: float, seed: int, n: int = 6000, Ts: float = 0.1, T: float = 3.0,
+def _sensor_logs(off: float, seed: int, n: int = 6000, Ts: float = 0.1, T=(3.0, 3.0),
                  g: float = 0.98):
-    """Two synthetic logs: a thermocouple with steps at several levels and
-    the reading ``ambient + off + lag(g dtheta)`` + white noise, quantized."""
+    """Two synthetic logs, two modes alternating every 60 s: a thermocouple
+    with steps at several levels and the reading ``ambient + off + lag(g
+    dtheta)`` (lag ``T[mode]``) + white noise, quantized to 1/8 K."""
     rng = np.random.default_rng(seed)
     logs = []
     for i in range(2):
         t = np.arange(n) * Ts
         lev = np.repeat(rng.uniform(40.0, 160.0, size=n // 300 + 1), 300)[:n]
+        mode = (np.arange(n) // 600 % 2).astype(np.int64)
         amb = np.full(n, 22.0)
         theta = amb + lev
-        a = np.exp(-Ts / T)
         d = np.empty(n)
         d[0] = g * lev[0]
         for j in range(1, n):
+            a = np.exp(-Ts / T[mode[j - 1]])
             d[j] = a * d[j - 1] + (1 - a) * g * lev[j - 1]
         y = np.round((amb + off + d + rng.normal(0, 0.3, n)) / 0.125) * 0.125
-        logs.append(Log(name=f"s{seed}_{i}", t=t, mode=np.zeros(n, np.int64), u=np.zeros((n, 1)),
+        logs.append(Log(name=f"s{seed}_{i}", t=t, mode=mode, u=np.zeros((n, 1)),
                         y=y, ambient=amb, theta_true=theta, columns=()))
     return logs
 
@@ -143,11 +145,37 @@ def _sensor_logs(off: float, seed: int, n: int = 6000, Ts: float = 0.1, T: float
 @pytest.mark.parametrize("off,want", [(1.5, "offset"), (0.0, "gain")])
 def test_fit_keeps_the_offset_only_when_validation_wants_it(off, want):
     logs = _sensor_logs(off, seed=5)
-    _, fls = fit.folds(logs, 1)
-    s = fit.select_sensor(logs, fls, 0.1, 4.0)
+    _, fls = fit.folds(logs, 2)
+    s = fit.select_sensor(logs, fls, 0.1, 4.0, 2)
     assert s["model"] == want, s
     if want == "offset":
         assert abs(s["offset"] - off) < 0.3 and abs(s["T_s"] - 3.0) < 0.2
         assert s["validation_rms_offset"] < s["validation_rms_gain"]
     else:
         assert s["offset"] == 0.0 and s["validation_rms_offset"] >= s["validation_rms_gain"]
+
+
+@pytest.mark.parametrize("T,off,want", [((2.5, 4.0), 0.0, "mode_lag"), ((2.5, 4.0), 1.5, "mode_lag+offset")])
+def test_fit_takes_a_lag_per_mode_when_validation_wants_it(T, off, want):
+    logs = _sensor_logs(off, seed=9, T=T)
+    _, fls = fit.folds(logs, 2)
+    s = fit.select_sensor(logs, fls, 0.1, 4.0, 2)
+    assert s["model"] == want, s
+    assert s["T_modes"] == [pytest.approx(T[0], abs=0.2), pytest.approx(T[1], abs=0.2)]
+    assert s["validation_rms"][want] < min(v for k, v in s["validation_rms"].items() if k != want)
+
+
+def test_mode_sensor_T_in_spec_and_model():
+    text = FUSER_TOML.read_text()
+    sp0 = _spec.parse(text, "fuser.toml")
+    name = sp0.modes[1].name
+    t2 = text.replace(f'name = "{name}"\n', f'name = "{name}"\nsensor_T = 5.5\n', 1)
+    sp = _spec.parse(t2, "t.toml")
+    assert sp.modes[1].sensor_T == 5.5 and sp.modes[0].sensor_T is None
+    assert "sensor_T" not in sp0.model_dump()["modes"][1]
+    m0, m = _model.build(sp0), _model.build(sp)
+    N = len(sp.thermal.nodes)
+    assert m.A[1, N, N] == -1.0 / 5.5 and m.A[0, N, N] == m0.A[0, N, N] == -1.0 / sp.sensor.T
+    assert np.array_equal(np.delete(m.A, 1, axis=0), np.delete(m0.A, 1, axis=0))
+    with pytest.raises(DesignError, match="sensor_T"):
+        _spec.parse(t2.replace("sensor_T = 5.5", "sensor_T = -1"), "bad.toml")

@@ -84,7 +84,8 @@ def simulate_plant(model, n_steps: int, seed: int, index: int, mismatch: float =
         return u_on if on else u_off
 
     run = _plant.run(np.array(Phi), np.array(Gam), modes, x, policy=thermostat, c=C)
-    return Truth(name=f"sim{index}", modes=modes, u=run.u, y_clean=run.y + amb,
+    # the reading carries the sensor offset ([sensor] offset; 0.0 leaves it bit for bit)
+    return Truth(name=f"sim{index}", modes=modes, u=run.u, y_clean=run.y + amb + model.sensor_offset,
                  theta=run.x[:-1, model.estimate_index] + amb, ambient=np.full(n_steps, amb), start=start)
 
 
