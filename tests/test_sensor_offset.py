@@ -179,3 +179,19 @@ def test_mode_sensor_T_in_spec_and_model():
     assert np.array_equal(np.delete(m.A, 1, axis=0), np.delete(m0.A, 1, axis=0))
     with pytest.raises(DesignError, match="sensor_T"):
         _spec.parse(t2.replace("sensor_T = 5.5", "sensor_T = -1"), "bad.toml")
+
+
+def test_sweep_batch_with_offset_equals_run_fixed():
+    from pydesign.studies.sweep.batch import simulate_batch
+
+    q = dataclasses.replace(synthetic_result(coef_width=16).quantized, y_offset=89787)
+    rng = np.random.default_rng(1)
+    B, K = 3, 300
+    modes = rng.integers(0, q.n_modes, size=(B, K))
+    u = rng.integers(0, 300 << 16, size=(B, K, 1))
+    y = rng.integers(20 << 16, 200 << 16, size=(B, K))
+    w = np.concatenate([u, y[..., None], np.full((B, K, 1), q.ambient_const)], axis=2)
+    r = simulate_batch([q], modes, w, y[:, 0].copy())
+    for b in range(B):
+        t = run_fixed(q, int(y[b, 0]), modes[b], u[b], y[b])
+        assert np.array_equal(t.est, r.est[0, b]) and t.sat_count == r.sat[0, b]

@@ -7,9 +7,11 @@ never by a constant tuned on one machine:
 1. **Logs** are checked first (one line naming file, line or column; nothing
    written): columns, finite values, increasing time at the template's
    ``Ts``, length, a heater that changes, every template mode visited.
-2. **Sensor**: ``T dy/dt = g dtheta - y`` (lag ``T``, DC gain ``g``) fitted
-   thermocouple -> reading (``paper.fit_sensor``); the DC gain is kept when
-   it lowers the reading's residual on the held-out folds (else ``g = 1``).
+2. **Sensor**: ``T dy/dt = g dtheta - y``, ``reading = ambient + y + offset``
+   fitted thermocouple -> reading (:func:`select_sensor`): lag only, + DC
+   gain ``g``, + ``offset``, a lag per mode (``[[modes]] sensor_T``) + DC
+   gain, the same + offset; a richer model is kept only when it lowers the
+   reading's residual on the held-out folds.
 3. **Folds**: leave-one-log-out when every log visits every mode, else
    time-blocked halves of every log.
 4. **Structure**: for N = 1 .. (template nodes) thermal nodes, with and
