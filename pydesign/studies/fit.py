@@ -616,7 +616,8 @@ def fit(train_paths: Sequence[str | Path], config: str | Path | None = None,
 
     grid : optional overrides of the candidate grid, keys ``nodes`` (list of
         N), ``overrides``, ``alpha_T``, ``fast_T``, ``struct_grid``,
-        ``objectives``, ``disturbance`` (list of bool) -- for tests.
+        ``objectives``, ``disturbance`` (list of bool), ``sensor_models``
+        (subset of :data:`SENSOR_MODELS`, simplest first) -- for tests.
     """
     say = progress or (lambda m: None)
     t_start = time.perf_counter()
@@ -634,7 +635,8 @@ def fit(train_paths: Sequence[str | Path], config: str | Path | None = None,
     t0 = time.perf_counter()
     say("sensor fit (lag, DC gain, offset)")
     fold_kind, fls = folds(train, M)
-    sensor = select_sensor(train, fls, Ts, template.sensor.T or 4.0, M)
+    sensor = select_sensor(train, fls, Ts, template.sensor.T or 4.0, M,
+                           grid.get("sensor_models", SENSOR_MODELS))
     T, g, off, Tm = sensor["T_s"], sensor["gain"], sensor["offset"], sensor["T_modes"]
     say(f"sensor: T = {T:.3f} s"
         + (" (per mode " + ", ".join(f"{mode_names[k]} {v:.3f}" for k, v in enumerate(Tm)
