@@ -195,3 +195,20 @@ def test_sweep_batch_with_offset_equals_run_fixed():
     for b in range(B):
         t = run_fixed(q, int(y[b, 0]), modes[b], u[b], y[b])
         assert np.array_equal(t.est, r.est[0, b]) and t.sat_count == r.sat[0, b]
+
+
+def test_identify_uses_the_per_mode_sensor_lag():
+    """identify's network (the fit's model of the logs) has the same
+    per-mode sensor rows as model.build for a template with sensor_T."""
+    from pydesign.studies import identify
+
+    text = FUSER_TOML.read_text()
+    name = _spec.parse(text, "f.toml").modes[1].name
+    sp = _spec.parse(text.replace(f'name = "{name}"\n', f'name = "{name}"\nsensor_T = 5.5\n', 1), "t.toml")
+    N = len(sp.thermal.nodes)
+    net, _ = identify._make_net(sp, N, [], [])
+    A = _model.build(sp).A
+    for k in range(len(sp.modes)):
+        Ak, _ = identify._continuous(net, net.values, k)
+        assert np.allclose(Ak, A[k], rtol=1e-12, atol=0), k
+    assert identify._continuous(net, net.values, 1)[0][N, N] == -1.0 / 5.5

@@ -276,6 +276,8 @@ def _override_template(template, overrides: str, shared: Sequence[str] = ()):
     modes = []
     for m in template.modes:
         d = {"name": m.name, "heater_gain": dict(m.heater_gain)}
+        if m.sensor_T is not None:
+            d["sensor_T"] = m.sensor_T
         if m.name in shared:
             pass
         elif overrides == "template":
@@ -646,6 +648,10 @@ def fit(train_paths: Sequence[str | Path], config: str | Path | None = None,
         + f"); folds: {fold_kind}")
     timings["sensor_s"] = time.perf_counter() - t0
     tm = _paper._with(template, sensor={"T": T})
+    if Tm:   # the network fit sees the per-mode sensor lags too (fixed, like T)
+        tm = _paper._with(tm, modes=[{**m.model_dump(exclude_none=True),
+                                      **({"sensor_T": Tm[k]} if Tm[k] is not None else {})}
+                                     for k, m in enumerate(tm.modes)])
     corr = lambda logs: [corrected(lg, g, off) for lg in logs]   # noqa: E731
 
     # 4. structure

@@ -150,6 +150,7 @@ class _Net:
     h_idx: np.ndarray        # (M, m)
     g_idx: list              # per mode: list of (i, j, parameter index)
     t_idx: int
+    t_mode: tuple = ()       # per mode a fixed sensor lag [s] ([[modes]] sensor_T) or None: T
 
     def index(self, name: str) -> int:
         return self.names.index(name)
@@ -309,7 +310,9 @@ def _make_net(template, N: int, free, logs, fix=()) -> tuple[_Net, list]:
     net = _Net(nodes=nodes, heaters=heaters,
                heater_node=np.array([nodes.index(h.node) for h in heaters]),
                modes=modes, names=names, values=values, c_idx=c_idx, l_idx=l_idx, h_idx=h_idx,
-               g_idx=g_idx, t_idx=idx["T"])
+               g_idx=g_idx, t_idx=idx["T"],
+               t_mode=tuple(m.sensor_T for m in template.modes)
+               if any(m.sensor_T is not None for m in template.modes) else ())
     return net, [idx[k] for k in free_names]
 
 
@@ -327,7 +330,7 @@ def _mode_parts(net: _Net, p: np.ndarray, k: int):
 def _continuous(net: _Net, p: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
     """(A (N+1, N+1) [1/s], B (N+1, m)) of mode k, same layout as model.build."""
     cap, K, Bw = _mode_parts(net, p, k)
-    return _model.thermal_ab(cap, K, Bw, p[net.t_idx])
+    return _model.thermal_ab(cap, K, Bw, _sensor_T(net, p, k))
 
 
 def _sampled_modal(net: _Net, p: np.ndarray, k: int, Ts: float):
@@ -336,7 +339,15 @@ def _sampled_modal(net: _Net, p: np.ndarray, k: int, Ts: float):
     ``y+ = a y + phi . x_p + gam . u``. Same numbers as
     ``discretize.zoh`` of ``_continuous`` (tested)."""
     cap, K, Bw = _mode_parts(net, p, k)
-    return _plant.modal_zoh(cap, K, Bw, p[net.t_idx], Ts)
+    return _plant.modal_zoh(cap, K, Bw, _sensor_T(net, p, k), Ts)
+
+
+def _sensor_T(net: _Net, p: np.ndarray, k: int) -> float:
+    """Sensor lag of mode k: its fixed ``sensor_T`` if the template gives
+    one, else the (fitted or fixed) parameter ``T``."""
+    if net.t_mode and net.t_mode[k] is not None:
+        return float(net.t_mode[k])
+    return p[net.t_idx]
 
 
 @dataclass
@@ -694,6 +705,8 @@ def _apply(template, net: _Net, p: np.ndarray):
               for k, v in pd.items() if k.startswith(f"{m.name}.g.")]
         if cp:
             d["couplings"] = cp
+        if m.sensor_T is not None:
+            d["sensor_T"] = m.sensor_T
         modes.append(d)
     raw = template.model_dump(exclude_none=True)
     raw["thermal"] = {"nodes": list(nodes), "C": [pd[f"C.{x}"] for x in nodes],
