@@ -647,11 +647,13 @@ def fit(train_paths: Sequence[str | Path], config: str | Path | None = None,
         f"RMS " + ", ".join(f"{k} {v:.3f} K" for k, v in sensor["validation_rms"].items())
         + f"); folds: {fold_kind}")
     timings["sensor_s"] = time.perf_counter() - t0
-    tm = _paper._with(template, sensor={"T": T})
-    if Tm:   # the network fit sees the per-mode sensor lags too (fixed, like T)
-        tm = _paper._with(tm, modes=[{**m.model_dump(exclude_none=True),
-                                      **({"sensor_T": Tm[k]} if Tm[k] is not None else {})}
-                                     for k, m in enumerate(tm.modes)])
+    # the network fit sees the chosen sensor lags (fixed): per mode where chosen, else T (a
+    # template's own sensor_T / offset are replaced by what validation chose)
+    tm = _paper._with(template, sensor={"T": T, "offset": 0.0},
+                      modes=[{**{k: v for k, v in m.model_dump(exclude_none=True).items()
+                                 if k != "sensor_T"},
+                              **({"sensor_T": Tm[k]} if Tm and Tm[k] is not None else {})}
+                             for k, m in enumerate(template.modes)])
     corr = lambda logs: [corrected(lg, g, off) for lg in logs]   # noqa: E731
 
     # 4. structure
