@@ -7,9 +7,11 @@ never by a constant tuned on one machine:
 1. **Logs** are checked first (one line naming file, line or column; nothing
    written): columns, finite values, increasing time at the template's
    ``Ts``, length, a heater that changes, every template mode visited.
-2. **Sensor**: ``T dy/dt = g dtheta - y`` (lag ``T``, DC gain ``g``) fitted
-   thermocouple -> reading (``paper.fit_sensor``); the DC gain is kept when
-   it lowers the reading's residual on the held-out folds (else ``g = 1``).
+2. **Sensor**: ``T dy/dt = g dtheta - y``, ``reading = ambient + y + offset``
+   fitted thermocouple -> reading (:func:`select_sensor`): lag only, + DC
+   gain ``g``, + ``offset``, a lag per mode (``[[modes]] sensor_T``) + DC
+   gain, the same + offset; a richer model is kept only when it lowers the
+   reading's residual on the held-out folds.
 3. **Folds**: leave-one-log-out when every log visits every mode, else
    time-blocked halves of every log.
 4. **Structure**: for N = 1 .. (template nodes) thermal nodes, with and
@@ -52,6 +54,8 @@ from pathlib import Path
 from typing import Callable, Sequence
 
 import numpy as np
+from scipy.optimize import least_squares
+from scipy.signal import lfilter
 
 from . import data as _data
 from . import identify as _identify
@@ -277,6 +281,8 @@ def _override_template(template, overrides: str, shared: Sequence[str] = ()):
     modes = []
     for m in template.modes:
         d = {"name": m.name, "heater_gain": dict(m.heater_gain)}
+        if m.sensor_T is not None:
+            d["sensor_T"] = m.sensor_T
         if m.name in shared:
             pass
         elif overrides == "template":
@@ -393,12 +399,23 @@ def _process_noise(sp, levels: dict, scale: float) -> list:
 
 
 def observer_spec(template, ir, T: float, g: float, disturbance: bool, region: dict,
-                  objective: str, levels: dict | None = None, noise_scale: float = 1.0):
-    """The design-file Spec of a fitted network with the sensor, disturbance
-    and observer settings (``levels``: :func:`noise_levels`, for "h2")."""
+                  objective: str, levels: dict | None = None, noise_scale: float = 1.0,
+                  offset: float = 0.0, T_modes: Sequence | None = None):
+    """The design-file Spec of a fitted network with the sensor (lag ``T``,
+    DC gain ``g``, ``offset`` [K], per-mode lags ``T_modes`` (mode id ->
+    s or None) as ``[[modes]] sensor_T``), disturbance and observer
+    settings (``levels``: :func:`noise_levels`, for "h2")."""
     raw = ir.spec.model_dump(exclude_none=True)
     raw["modes"] = [{k: v for k, v in m.items() if v not in ({}, [])} for m in raw["modes"]]
+    for k, m in enumerate(raw["modes"]):
+        m.pop("sensor_T", None)
+        if T_modes is not None and T_modes[k] is not None:
+            m["sensor_T"] = float(T_modes[k])
     raw["sensor"] = {**raw["sensor"], "T": float(T), "gain": float(g)}
+    if offset:
+        raw["sensor"]["offset"] = float(offset)
+    else:
+        raw["sensor"].pop("offset", None)
     if disturbance:
         raw["disturbance"] = {"node": ir.spec.thermal.nodes[0]}
     else:
@@ -449,6 +466,164 @@ def _val_rms(runs) -> float:
 
 
 # --------------------------------------------------------------------------
+# sensor model
+
+def sensor_pred(T: float, g: float, off: float, lg, Ts: float) -> np.ndarray:
+    """Reading predicted from the thermocouple: ``T dy/dt = g dtheta - y``
+    (deviations from ambient, theta held over each period, exact
+    discretization), ``reading = ambient + y + off``, started at the first
+    reading [degC] (L,)."""
+    d = lg.theta_true - lg.ambient
+    a = math.exp(-Ts / T)
+    y0 = float(lg.y[0] - lg.ambient[0] - off)
+    return lfilter([0.0, (1.0 - a) * g], [1.0, -a], d, zi=[y0])[0] + lg.ambient + off
+
+
+def fit_sensor_offset(logs, Ts: float, T_start: float, g_start: float = 1.0) -> tuple:
+    """Least-squares ``(T, g, off)`` of :func:`sensor_pred` on logs with the
+    thermocouple; the offset is bounded to +-10 K (a sensor reading further
+    off is a wiring or calibration fault, not a model parameter)."""
+    def res(p):
+        return np.concatenate([sensor_pred(math.exp(p[0]), p[1], p[2], lg, Ts) - lg.y for lg in logs])
+
+    s = least_squares(res, [math.log(T_start), g_start, 0.0],
+                      bounds=([math.log(Ts), 0.5, -10.0], [math.log(1e4), 1.5, 10.0]))
+    return float(math.exp(s.x[0])), float(s.x[1]), float(s.x[2])
+
+
+MIN_SENSOR_S = 10.0        # a mode needs this much training data for its own sensor lag
+
+
+def sensor_pred_modes(Tm: np.ndarray, g: float, off: float, lg, Ts: float) -> np.ndarray:
+    """:func:`sensor_pred` with a lag per mode, ``Tm`` (M,) [s] (exact
+    discretization of each sample in the mode of that sample) [degC] (L,)."""
+    d = lg.theta_true - lg.ambient
+    a = np.exp(-Ts / np.asarray(Tm, float))[lg.mode.astype(int)]
+    y = np.empty(len(d))
+    y[0] = float(lg.y[0] - lg.ambient[0] - off)
+    # piecewise-constant mode: one IIR filter per segment
+    cut = np.flatnonzero(np.diff(lg.mode)) + 1
+    starts = np.concatenate([[0], cut])
+    ends = np.concatenate([cut, [len(d)]])
+    prev = y[0]
+    for s0, s1 in zip(starts, ends):
+        ak = float(a[s0])
+        # z[j] = y[s0 + j + 1] = a y[s0 + j] + (1 - a) g d[s0 + j]
+        z, _ = lfilter([1.0], [1.0, -ak], (1.0 - ak) * g * d[s0:s1], zi=[ak * prev])
+        y[s0] = prev
+        if s1 - s0 > 1:
+            y[s0 + 1:s1] = z[:-1]
+        prev = float(z[-1])
+    return y + lg.ambient + off
+
+
+def fit_sensor_modes(logs, Ts: float, n_modes: int, T_start: float, g_start: float = 1.0,
+                     with_offset: bool = False, T_base: float | None = None) -> tuple:
+    """Least-squares per-mode sensor lags (modes with at least
+    ``MIN_SENSOR_S`` of data in ``logs``), one DC gain and optionally an
+    offset. A mode with less data keeps ``T_base`` (default ``T_start``).
+    Returns ``(Tm (n_modes,), g, off, own)`` with ``own`` the modes that got
+    their own lag."""
+    dt = Ts
+    sec = np.zeros(n_modes)
+    for lg in logs:
+        sec += np.bincount(lg.mode.astype(int), minlength=n_modes)[:n_modes] * dt
+    own = [k for k in range(n_modes) if sec[k] >= MIN_SENSOR_S]
+    Tb = float(T_base if T_base is not None else T_start)
+
+    def unpack(p):
+        Tm = np.full(n_modes, Tb)
+        Tm[own] = np.exp(p[:len(own)])
+        return Tm, p[len(own)], (p[len(own) + 1] if with_offset else 0.0)
+
+    def res(p):
+        Tm, g, off = unpack(p)
+        return np.concatenate([sensor_pred_modes(Tm, g, off, lg, Ts) - lg.y for lg in logs])
+
+    x0 = [math.log(T_start)] * len(own) + [g_start] + ([0.0] if with_offset else [])
+    lo = [math.log(Ts)] * len(own) + [0.5] + ([-10.0] if with_offset else [])
+    hi = [math.log(1e4)] * len(own) + [1.5] + ([10.0] if with_offset else [])
+    s = least_squares(res, x0, bounds=(lo, hi))
+    Tm, g, off = unpack(s.x)
+    return Tm, float(g), float(off), own
+
+
+SENSOR_MODELS = ("unit", "gain", "offset", "mode_lag", "mode_lag+offset")   # simplest first
+
+
+def select_sensor(train, fls, Ts: float, T_start: float, n_modes: int | None = None,
+                  models: Sequence[str] = SENSOR_MODELS) -> dict:
+    """The sensor model by validation, ``models`` simplest first: lag only
+    (g = 1), lag + DC gain, + offset, a lag per mode + DC gain
+    (``[[modes]] sensor_T``), the same + offset. Each is fitted on every
+    fold's training part and scored by the reading's RMS residual on its
+    held-out part (pooled over the folds); a richer model wins only with a
+    lower held-out RMS than every simpler one. The winner is refitted on all
+    logs. Returns the ``sensor`` dict of fit.json (``T_s`` the common lag,
+    also the lag of modes without their own; ``T_modes`` per mode id or
+    None, ``gain``, ``offset``, ``model``, held-out RMS per model)."""
+    if n_modes is None:
+        n_modes = int(max(int(lg.mode.max()) for lg in train)) + 1
+    sf = _paper.fit_sensor(train, Ts, T_start)
+    res = {k: [] for k in models}
+    for tr, ho in fls:
+        s = _paper.fit_sensor(tr, Ts, sf.T)
+        preds = {}
+        if "unit" in res:
+            preds["unit"] = lambda lg: sensor_pred(s.T_unit, 1.0, 0.0, lg, Ts)
+        if "gain" in res:
+            preds["gain"] = lambda lg: sensor_pred(s.T, s.g, 0.0, lg, Ts)
+        if "offset" in res:
+            To, go, oo = fit_sensor_offset(tr, Ts, s.T, s.g)
+            preds["offset"] = lambda lg, To=To, go=go, oo=oo: sensor_pred(To, go, oo, lg, Ts)
+        for k in ("mode_lag", "mode_lag+offset"):
+            if k in res:
+                Tm, gm, om, _ = fit_sensor_modes(tr, Ts, n_modes, s.T, s.g, k.endswith("offset"),
+                                                 T_base=s.T)
+                preds[k] = lambda lg, Tm=Tm, gm=gm, om=om: sensor_pred_modes(Tm, gm, om, lg, Ts)
+        for lg in ho:
+            for k, f in preds.items():
+                res[k].append(f(lg) - lg.y)
+    rms = {k: _paper._rms(np.concatenate(v)) for k, v in res.items()}
+    model = models[0]
+    for k in models[1:]:   # each richer model must beat the best simpler one
+        if rms[k] < rms[model]:
+            model = k
+    T_modes = None
+    if model == "unit":
+        T, g, off = sf.T_unit, 1.0, 0.0
+    elif model == "gain":
+        T, g, off = sf.T, sf.g, 0.0
+    elif model == "offset":
+        T, g, off = fit_sensor_offset(train, Ts, sf.T, sf.g)
+    else:
+        Tm, g, off, own = fit_sensor_modes(train, Ts, n_modes, sf.T, sf.g,
+                                           model.endswith("offset"), T_base=sf.T)
+        T = sf.T   # the network fit's lag and that of modes without data of their own
+        T_modes = [float(f"{Tm[k]:.5g}") if k in own else None for k in range(n_modes)]
+    off = round(off, 3)   # a tidy design-file value (1 mK; the observer uses this one)
+    return {"T_s": T, "gain": g, "offset": off, "T_modes": T_modes, "fit": dataclasses.asdict(sf),
+            "validation_rms": rms, "model": model,
+            "validation_rms_unit": rms.get("unit", math.nan),
+            "validation_rms_gain": rms.get("gain", math.nan),
+            "validation_rms_offset": rms.get("offset", math.nan)}
+
+
+def corrected(lg, g: float, off: float = 0.0):
+    """The log with the reading mapped back to the roller's scale:
+    ``ambient + (y - ambient - off) / g`` (the network fit's sensor model
+    has unit gain and no offset)."""
+    if off == 0.0:
+        return _paper._corrected(lg, g)
+    return dataclasses.replace(lg, y=lg.ambient + (lg.y - lg.ambient - off) / g)
+
+
+def minus_offset(lg, off: float):
+    """The log with the observer's input ``y - off`` as its reading."""
+    return lg if off == 0.0 else dataclasses.replace(lg, y=lg.y - off)
+
+
+# --------------------------------------------------------------------------
 # the fit
 
 @dataclass
@@ -496,7 +671,8 @@ def fit(train_paths: Sequence[str | Path], config: str | Path | None = None,
 
     grid : optional overrides of the candidate grid, keys ``nodes`` (list of
         N), ``overrides``, ``alpha_T``, ``fast_T``, ``struct_grid``,
-        ``objectives``, ``disturbance`` (list of bool) -- for tests.
+        ``objectives``, ``disturbance`` (list of bool), ``sensor_models``
+        (subset of :data:`SENSOR_MODELS`, simplest first) -- for tests.
     merge_modes : fit one model for all modes merged into one (:func:`merged`;
         the single-model observer of ``paper table1``).
     """
@@ -516,25 +692,26 @@ def fit(train_paths: Sequence[str | Path], config: str | Path | None = None,
 
     # 2. sensor
     t0 = time.perf_counter()
-    say("sensor fit (lag and DC gain)")
-    sf = _paper.fit_sensor(train, Ts, template.sensor.T or 4.0)
+    say("sensor fit (lag, DC gain, offset)")
     fold_kind, fls = folds(train, M)
-    res_gain, res_unit = [], []
-    for tr, ho in fls:
-        s = _paper.fit_sensor(tr, Ts, sf.T)
-        for lg in ho:
-            res_gain.append(_paper._sensor_pred(s.T, s.g, lg, Ts) - lg.y)
-            res_unit.append(_paper._sensor_pred(s.T_unit, 1.0, lg, Ts) - lg.y)
-    rg, ru = _paper._rms(np.concatenate(res_gain)), _paper._rms(np.concatenate(res_unit))
-    use_gain = rg < ru
-    T, g = (sf.T, sf.g) if use_gain else (sf.T_unit, 1.0)
-    sensor = {"T_s": T, "gain": g, "fit": dataclasses.asdict(sf), "validation_rms_gain": rg,
-              "validation_rms_unit": ru, "model": "gain" if use_gain else "unit"}
-    say(f"sensor: T = {T:.3f} s, gain = {g:.4f} (held-out reading RMS {rg:.3f} K with a DC gain, "
-        f"{ru:.3f} K without); folds: {fold_kind}")
+    sensor = select_sensor(train, fls, Ts, template.sensor.T or 4.0, M,
+                           grid.get("sensor_models", SENSOR_MODELS))
+    T, g, off, Tm = sensor["T_s"], sensor["gain"], sensor["offset"], sensor["T_modes"]
+    say(f"sensor: T = {T:.3f} s"
+        + (" (per mode " + ", ".join(f"{mode_names[k]} {v:.3f}" for k, v in enumerate(Tm)
+                                     if v is not None) + ")" if Tm else "")
+        + f", gain = {g:.4f}, offset = {off:+.3f} K (chosen: {sensor['model']}; held-out reading "
+        f"RMS " + ", ".join(f"{k} {v:.3f} K" for k, v in sensor["validation_rms"].items())
+        + f"); folds: {fold_kind}")
     timings["sensor_s"] = time.perf_counter() - t0
-    tm = _paper._with(template, sensor={"T": T})
-    corr = lambda logs: [_paper._corrected(lg, g) for lg in logs]   # noqa: E731
+    # the network fit sees the chosen sensor lags (fixed): per mode where chosen, else T (a
+    # template's own sensor_T / offset are replaced by what validation chose)
+    tm = _paper._with(template, sensor={"T": T, "offset": 0.0},
+                      modes=[{**{k: v for k, v in m.model_dump(exclude_none=True).items()
+                                 if k != "sensor_T"},
+                              **({"sensor_T": Tm[k]} if Tm and Tm[k] is not None else {})}
+                             for k, m in enumerate(template.modes)])
+    corr = lambda logs: [corrected(lg, g, off) for lg in logs]   # noqa: E731
 
     # 4. structure
     t0 = time.perf_counter()
@@ -565,12 +742,13 @@ def fit(train_paths: Sequence[str | Path], config: str | Path | None = None,
                 if c.objective == "h2" and lv is None:
                     lv = fold_levels[c.struct + (f,)] = noise_levels(ir, corr(tr), T, g, Ts)
                 sp = observer_spec(tmpl_of[c.layer], ir, T, g, c.disturbance, c.region,
-                                   c.objective, lv, c.noise_scale)
+                                   c.objective, lv, c.noise_scale, offset=off, T_modes=Tm)
                 F, G, e = float_observer(sp)
             except DesignError as err:
                 c.note = f"fold {f + 1}: {str(err)[:160]}"
                 return c
-            fr = [(lg.t, lg.mode, run_observer(F, G, e, lg), lg.theta_true) for lg in ho]
+            fr = [(lg.t, lg.mode, run_observer(F, G, e, minus_offset(lg, off)), lg.theta_true)
+                  for lg in ho]
             per.append(_val_rms(fr))
             runs += fr
         c.score = _val_rms(runs)
@@ -709,8 +887,10 @@ def fit(train_paths: Sequence[str | Path], config: str | Path | None = None,
         def on_final(c):
             try:
                 F, G, e = float_observer(observer_spec(tmpl_of[c.layer], ir, T, g, c.disturbance,
-                                                       c.region, c.objective, lv, c.noise_scale))
-                c.train_score = _val_rms([(lg.t, lg.mode, run_observer(F, G, e, lg), lg.theta_true)
+                                                       c.region, c.objective, lv, c.noise_scale,
+                                                       offset=off, T_modes=Tm))
+                c.train_score = _val_rms([(lg.t, lg.mode, run_observer(F, G, e, minus_offset(lg, off)),
+                                           lg.theta_true)
                                           for lg in train])
             except DesignError as err:
                 c.note = f"final model: {str(err)[:160]}"
@@ -736,7 +916,8 @@ def fit(train_paths: Sequence[str | Path], config: str | Path | None = None,
             say(f"pipeline for {c.label()}")
             try:
                 sp = observer_spec(tmpl_of[c.layer], ir, T, g, c.disturbance, c.region, c.objective,
-                                   lv if c.objective == "h2" else None, c.noise_scale)
+                                   lv if c.objective == "h2" else None, c.noise_scale,
+                                   offset=off, T_modes=Tm)
                 txt = model_toml(sp, template, c, ir, sensor, train, fold_kind)
                 res = _paper.run_design_text(txt, "model.toml")
             except DesignError as e:
@@ -761,10 +942,11 @@ def fit(train_paths: Sequence[str | Path], config: str | Path | None = None,
     for f, (tr, ho) in enumerate(fls):
         sp = observer_spec(tmpl_of[winner.layer], fold_models[winner.struct + (f,)], T, g,
                            winner.disturbance, winner.region, winner.objective,
-                           fold_levels.get(winner.struct + (f,)), winner.noise_scale)
+                           fold_levels.get(winner.struct + (f,)), winner.noise_scale, offset=off,
+                           T_modes=Tm)
         F, G, e = float_observer(sp)
         for lg in ho:
-            est = run_observer(F, G, e, lg)
+            est = run_observer(F, G, e, minus_offset(lg, off))
             val_runs.append((lg.t, lg.mode, est, lg.theta_true))
             traces[lg.name] = {"t": lg.t, "mode": lg.mode, "theta": lg.theta_true, "y": lg.y,
                                "est": est}
@@ -798,8 +980,11 @@ def model_toml(sp, template, c: Candidate, ir, sensor: dict, train, fold_kind: s
         if k in doc:
             out[k] = doc[k]
     header = [f"Made by pydesign fit from {', '.join(lg.name for lg in train)} (training logs only).",
-              f"Sensor: T dy/dt = gain * dtheta - y, T = {sensor['T_s']:.4g} s, gain = "
-              f"{sensor['gain']:.4g} ({sensor['model']} chosen on held-out folds).",
+              f"Sensor: T dy/dt = gain * dtheta - y, reading = ambient + y + offset, T = "
+              f"{sensor['T_s']:.4g} s, gain = {sensor['gain']:.4g}, offset = "
+              f"{sensor.get('offset', 0.0):.4g} K"
+              + (" (per-mode lags: [[modes]] sensor_T)" if sensor.get("T_modes") else "")
+              + f" ({sensor['model']} chosen on held-out folds).",
               f"Chosen by validation ({fold_kind}, RMS after the first 60 s of each held-out log): "
               f"N = {c.nodes} nodes{' (node 0 a surface layer on the heated body)' if c.layer else ''}, "
               f"per-mode overrides: {c.overrides}, disturbance state: "
@@ -867,9 +1052,11 @@ def report_html(fr: FitResult) -> str:
              f"{'CERTIFIED' if cert.certified else 'NOT CERTIFIED'}; fixed-vs-float bound "
              f"{cert.estimate_error_bound:.3g} K.")
     s = fr.sensor
-    rep.text(f"Sensor: T = {s['T_s']:.4g} s, DC gain {s['gain']:.4g} ({s['model']}; held-out "
-             f"reading RMS {s['validation_rms_gain']:.3f} K with a DC gain vs "
-             f"{s['validation_rms_unit']:.3f} K without).")
+    rep.text(f"Sensor: T = {s['T_s']:.4g} s, DC gain {s['gain']:.4g}, offset "
+             f"{s.get('offset', 0.0):+.3f} K ({s['model']}; held-out reading RMS: lag only "
+             f"{s['validation_rms_unit']:.3f} K, with a DC gain {s['validation_rms_gain']:.3f} K, "
+             f"with a DC gain and an offset {s.get('validation_rms_offset', math.nan):.3f} K; a "
+             f"richer model is kept only when it lowers the held-out RMS).")
     rep.heading("Validation errors per mode (held-out folds, after start-up) [K]")
     rows = [["pooled", vs["after_startup"]["rms"], vs["after_startup"]["mean"],
              vs["after_startup"]["max"], raw["after_startup"]["rms"]]]
