@@ -158,16 +158,20 @@ class _AugEllipsoid:
     vertices ``y0 s0 + [0; +-e0]`` must lie inside. Minimises the
     weighted ``r' Q^-1 r`` of the output rows; verified by ``eigvalsh``."""
 
-    def __init__(self, es: ErrorSystem, rows: np.ndarray, s: np.ndarray, solver: str = "CLARABEL"):
+    def __init__(self, es: ErrorSystem, rows: np.ndarray, s: np.ndarray, solver: str = "CLARABEL",
+                 zc: np.ndarray | None = None):
         import cvxpy as cp
 
         M, n2 = es.A.shape[0], es.A.shape[1]
         wc, half = (es.lo + es.hi) / 2, (es.hi - es.lo) / 2
         keep = half > 0
-        self.M, self.s, self.solver = M, s, solver
+        # centred on zc: z - zc obeys the same dynamics with the offset
+        # (A_k - I) zc + B_k wc as the unit input
+        zc = np.zeros(n2) if zc is None else np.asarray(zc, float)
+        self.M, self.s, self.solver, self.zc = M, s, solver, zc
         self.At = np.array([es.A[k] * (s[None, :] / s[:, None]) for k in range(M)])
-        self.H = [np.column_stack([es.B[k][:, keep] * half[keep], es.B[k] @ wc]) / s[:, None]
-                  for k in range(M)]
+        self.H = [np.column_stack([es.B[k][:, keep] * half[keep], (es.A[k] - np.eye(n2)) @ zc + es.B[k] @ wc])
+                  / s[:, None] for k in range(M)]
         d = self.H[0].shape[1]
         nz = np.flatnonzero(es.e0 > 0)
         starts = []
@@ -177,9 +181,10 @@ class _AugEllipsoid:
                 for t, i in enumerate(nz):
                     z = z.copy()
                     z[es.n + i] = es.e0[i] * (1 if (bits >> t) & 1 else -1)
-                starts.append(z / s)
+                starts.append((z - zc) / s)
         self.z0 = starts
         self.R = np.asarray(rows, float) * s[None, :]          # r' z = (r s)' (z / s)
+        self.rc = np.asarray(rows, float) @ zc                 # r' zc
         K = len(self.R)
         from .quantize import STRUCTURED_ELLIPSOID_MIN_STATES
 
@@ -226,6 +231,7 @@ class _AugEllipsoid:
             return None
         Qi = np.linalg.inv(Qv)
         r = np.sqrt(np.einsum("in,nm,im->i", self.R, Qi, self.R)) * (1 + 1e-9)
+        r = np.abs(self.rc) * (1 + 1e-12) + r
         return r if np.all(np.isfinite(r)) else None
 
 
@@ -238,15 +244,46 @@ def switched_bound(es: ErrorSystem, rows: np.ndarray, scale: np.ndarray, rho: fl
         return None
     s = np.maximum(np.asarray(scale, float), 1e-300)
     s = 2.0 ** np.round(np.log2(s))
-    sdp = _AugEllipsoid(es, rows, s, solver)
     best = None
-    # large models: one decay rate (each structured solve costs seconds)
-    for f in ((0.7, 0.4, 0.2, 0.1) if not sdp.structured else (0.4,)):
-        lam = 1.0 - (1.0 - rho ** 2) * f
-        b = sdp.solve(lam)
-        if b is not None:
-            best = b if best is None else np.minimum(best, b)
+    for zc in (equilibrium_centre(es), None):
+        if zc is not None and not np.all(np.isfinite(zc)):
+            continue
+        sdp = _AugEllipsoid(es, rows, s, solver, zc=zc)
+        # large models: one decay rate (each structured solve costs seconds);
+        # small ones: a grid, then the two midpoints around its best rate
+        # (an end of the grid: one step beyond it instead)
+        got = {}
+        for f in ((0.6, 0.35, 0.2) if not sdp.structured else (0.4,)):
+            got[f] = sdp.solve(1.0 - (1.0 - rho ** 2) * f)
+        ok = {f: float(np.sum(b)) for f, b in got.items() if b is not None}
+        if len(got) > 1 and ok:
+            fs = sorted(got)
+            j = fs.index(min(ok, key=ok.get))
+            for f in (np.sqrt(fs[j] * fs[j - 1]) if j > 0 else fs[0] / 2,
+                      np.sqrt(fs[j] * fs[j + 1]) if j + 1 < len(fs) else (1 + fs[-1]) / 2):
+                got[float(f)] = sdp.solve(1.0 - (1.0 - rho ** 2) * f)
+        for b in got.values():
+            if b is not None:
+                best = b if best is None else np.minimum(best, b)
+        if best is not None and CENTRED_ONLY:
+            break
     return best
+
+
+#: the zero-centred ellipsoid is tried only when the centred one fails
+CENTRED_ONLY = True
+
+
+def equilibrium_centre(es: ErrorSystem) -> np.ndarray | None:
+    """Mean over the modes of the error system's equilibria at the centre
+    of the input box (2n,): the reachable set sits around the operating
+    temperatures, not around 0 (as ``quantize.ellipsoid_bound``'s centre)."""
+    wc = (es.lo + es.hi) / 2
+    n2 = es.A.shape[1]
+    try:
+        return np.mean([np.linalg.solve(np.eye(n2) - es.A[k], es.B[k] @ wc) for k in range(len(es.A))], axis=0)
+    except np.linalg.LinAlgError:
+        return None
 
 
 @dataclass(frozen=True)
@@ -295,12 +332,15 @@ def _greedy_sweep(A, B, BT, C, z, wc, half) -> np.ndarray:
     return np.array(new, dtype=np.int64)
 
 
-def worst_sequence(es: ErrorSystem, c_end: np.ndarray, N: int, iters: int = 8):
-    """Mode sequence, start and inputs (w only; rounding at 0) maximising
-    ``c_end' z[N]`` by the maximum principle (every constant mode, then
-    greedy Hamiltonian sweeps until no gain). Returns (value, sig, y0, w)."""
+def worst_sequence(es: ErrorSystem, c_end: np.ndarray, N: int, iters: int = 8, rounding: bool = False):
+    """Mode sequence, start and inputs maximising ``c_end' z[N]`` by the
+    maximum principle (every constant mode, then greedy Hamiltonian sweeps
+    until no gain). ``rounding`` False: w only (rounding at 0); True: the
+    rounding as a free input in its box too (the bound's model; the
+    returned ``w`` (N, d + n) then ends with the rounding wanted).
+    Returns (value, sig, y0, w)."""
     M = es.A.shape[0]
-    d = es.B.shape[2] - es.n
+    d = es.B.shape[2] - (0 if rounding else es.n)
     B = es.B[:, :, :d]
     wc, half = ((es.lo + es.hi) / 2)[:d], ((es.hi - es.lo) / 2)[:d]
     AT = np.transpose(es.A, (0, 2, 1))
@@ -338,35 +378,138 @@ def horizon(A: np.ndarray, tol: float = 1e-4, cap: int = 20000) -> int:
     return int(min(cap, max(200, np.ceil(np.log(tol) / np.log(r)))))
 
 
-def adversarial(q, model, es: ErrorSystem, N: int | None = None) -> Adversarial:
-    """Largest ``|estimate_fixed - estimate_float|`` [degC] found: the worst
-    sequences for ``+-e_est`` (:func:`worst_sequence`), quantized to the
-    API formats, run through ``reference.run_fixed`` and ``run_float``."""
-    from .fixedpoint import to_fixed, to_fixed_array
+def _replay(q, sig, y0i: int, u: np.ndarray, y: np.ndarray) -> float:
+    """``max_t |estimate_fixed - estimate_float|`` [degC] of the integer
+    inputs ``u`` (N, n_api_inputs), ``y`` (N,) and start ``y0i`` (Q(f_T)):
+    ``reference.run_fixed`` against ``run_float`` on the same values."""
     from .reference import run_fixed, run_float
+
+    m = q.n_heaters
+    tr = run_fixed(q, y0i, sig, u, y)
+    uf = u[:, :m] * np.ldexp(1.0, -q.f_u.astype(int))
+    af = (u[:, m] * 2.0 ** -q.f_T) if q.ambient_runtime else q.ambient_const * 2.0 ** -q.f_T
+    _, xf = run_float(q, y0i * 2.0 ** -q.f_T, sig, uf, y * 2.0 ** -q.f_T, af)
+    i = q.estimate_index
+    lsb = 2.0 ** -int(q.f_x[i])
+    return float(np.abs(tr.x[:, i] * lsb - xf[:, i]).max())
+
+
+def _api_inputs(q, es: ErrorSystem):
+    """The inputs the firmware passes, as ``(v_cols, w_cols, frac, ilo,
+    ihi)``: their operand columns in the tables, their columns in ``w``,
+    their formats and the integer range of the declared box."""
+    n, m = q.n_states, q.n_heaters
+    v_cols = list(range(n, n + m + 1)) + ([n + m + 1] if q.ambient_runtime else [])
+    w_cols = list(range(m + 1)) + ([m + 1] if q.ambient_runtime else [])
+    frac = np.array([int(f) for f in q.f_u] + [q.f_T] * (len(w_cols) - m), dtype=np.int64)
+    lo, hi = es.lo[w_cols], es.hi[w_cols]
+    ilo = np.ceil(np.ldexp(lo, frac)).astype(np.int64)
+    ihi = np.floor(np.ldexp(hi, frac)).astype(np.int64)
+    return v_cols, w_cols, frac, ilo, ihi
+
+
+def steer_rounding(q, es: ErrorSystem, sig: np.ndarray, y0i: int, w: np.ndarray, C: np.ndarray,
+                   n_cand: int = 1024, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Integer inputs that make the roundings of the fixed-point observer
+    follow the worst case. The rounding residue of each row is set by the
+    low bits of its operands, which the inputs reach: at every step, along
+    the mode sequence ``sig`` (N,) and near the bang-bang inputs ``w``
+    (N, >= d), a fixed set of ``n_cand`` offset vectors of the API inputs
+    (log-uniform up to the size that sweeps every row's residue through its
+    whole range, pointing into the declared box) is evaluated exactly on
+    the integer step (the contract of ``fixedpoint``; the same values as
+    ``reference.run_fixed``) and the one maximising the costate's value
+    ``C[t+1]' (B_k [w; r])`` taken, greedily (``C`` (N + 1, 2n): the
+    costates of the target ``c_end' z[N]`` along ``sig``). ``y0i``: the
+    start in Q(f_T). Returns ``(u, y)`` as ``run_fixed`` takes them; only a
+    candidate: the caller measures it through ``run_fixed``/``run_float``."""
+    from .fixedpoint import int_range, to_fixed_array
+    from .reference import init_state
+
+    n, m = q.n_states, q.n_heaters
+    N = len(sig)
+    v_cols, w_cols, frac, ilo, ihi = _api_inputs(q, es)
+    p = len(v_cols)
+    base = np.clip(np.stack([to_fixed_array(w[:, c], int(f)) for c, f in zip(w_cols, frac)], axis=1), ilo, ihi)
+    coef, shift = q.coef.astype(np.int64), q.shift.astype(np.int64)
+    # offsets large enough that every row's residue sweeps its whole range
+    # (a coefficient c moves it by c per input LSB, modulo 2^s)
+    span = ihi - ilo + 1
+    R = np.ones(p, dtype=np.int64)
+    for j, c in enumerate(v_cols):
+        a = np.abs(coef[:, :, c])
+        nz = a > 0
+        if nz.any():
+            need = float(np.max(np.ldexp(1.0, shift[nz]) / a[nz])) * 2 + 16
+            R[j] = int(min(float(span[j]), need, 2.0 ** 30))
+    R = np.maximum(1, np.minimum(R, span))
+    rng = np.random.default_rng(seed)
+    offs = np.floor(np.exp(rng.random((n_cand, p)) * np.log(R + 1.0))).astype(np.int64) - 1
+    offs = np.clip(offs, 0, R - 1)
+    offs[0] = 0
+    # per step: offsets point into the box from the bang-bang value
+    fwd = base + (R - 1) <= ihi
+    bwd = base - (R - 1) >= ilo
+    base = np.where(fwd | bwd, base, ilo)
+    dirs = np.where(fwd | ~bwd, 1, -1).astype(np.int64)
+    bias = np.left_shift(np.int64(1), shift - 1)
+    mask = np.left_shift(np.int64(1), shift) - 1
+    scale = np.ldexp(1.0, -(q.f_x.astype(np.int64)[None, :] + shift))        # (M, n): residue -> degC
+    wlsb = np.ldexp(1.0, -frac)
+    BwT = np.transpose(es.B[:, :, w_cols], (0, 2, 1))                        # (M, p, 2n)
+    delta = q.realization == "delta"
+    smin, smax = int_range(q.state_width)
+    x, _ = init_state(q, int(y0i))
+    cache = {}
+    v = np.empty(coef.shape[2], dtype=np.int64)
+    if not q.ambient_runtime:
+        v[n + m + 1] = int(q.ambient_const)
+    out = np.empty((N, p), dtype=np.int64)
+    sig_l = np.asarray(sig, dtype=np.int64).tolist()
+    for t in range(N):
+        k = sig_l[t]
+        key = (k, tuple(dirs[t].tolist()))
+        if key not in cache:
+            so = offs * dirs[t]
+            cache[key] = (so, so @ coef[k][:, v_cols].T, so * wlsb)    # (P, p), (P, n), (P, p)
+        so, dacc, dw = cache[key]
+        v[:n] = x
+        v[v_cols] = base[t]
+        acc = coef[k] @ v + dacc                                          # (P, n), exact int64
+        rem = (acc + bias[k]) & mask[k]
+        r = (bias[k] - rem) * scale[k]                                    # rounded - exact [degC]
+        c = C[t + 1]
+        score = r @ c[n:] + dw @ (BwT[k] @ c)
+        b = int(np.argmax(score))
+        inc = (acc[b] + bias[k]) >> shift[k]
+        x = np.clip(x + inc if delta else inc, smin, smax)
+        out[t] = base[t] + so[b]
+    u = out[:, [j for j in range(p) if j != m]] if p > m else out[:, :m]
+    return u, out[:, m]
+
+
+def adversarial(q, model, es: ErrorSystem, N: int | None = None) -> Adversarial:
+    """Largest ``|estimate_fixed - estimate_float|`` [degC] found, through
+    ``reference.run_fixed`` and ``run_float`` on the same integer inputs,
+    for ``+-e_est``: the worst sequence of the error system with the
+    rounding as a free input in its box (:func:`worst_sequence`) and
+    integer inputs near its bang-bang ones whose low bits steer every row's
+    rounding towards it (:func:`steer_rounding`): the firmware rounds, but
+    the inputs choose what it rounds. (Rounding the bang-bang inputs to
+    nearest, the former search, reached 7-15x less at 32-bit coefficients.)"""
+    from .fixedpoint import to_fixed
 
     n, m = q.n_states, q.n_heaters
     N = N or horizon(es.A)
+    AT = np.transpose(es.A, (0, 2, 1))
     best = None
     for sign in (1, -1):
         c = np.zeros(2 * n)
         c[n + q.estimate_index] = sign
-        v, sig, y0, w = worst_sequence(es, c, N)
-        u = np.zeros((N, q.n_api_inputs), dtype=np.int64)
-        for j in range(m):
-            u[:, j] = to_fixed_array(w[:, j], int(q.f_u[j]))
-        if q.ambient_runtime:
-            u[:, m] = to_fixed_array(w[:, m + 1], q.f_T)
-        y = to_fixed_array(w[:, m], q.f_T)
+        v, sig, y0, w = worst_sequence(es, c, N, rounding=True)
         y0i = to_fixed(y0, q.f_T)
-        tr = run_fixed(q, y0i, sig, u, y)
-        uf = u[:, :m] * np.ldexp(1.0, -q.f_u.astype(int))
-        af = (u[:, m] * 2.0 ** -q.f_T) if q.ambient_runtime else q.ambient_const * 2.0 ** -q.f_T
-        _, xf = run_float(q, y0i * 2.0 ** -q.f_T, sig, uf, y * 2.0 ** -q.f_T, af)
-        i = q.estimate_index
-        lsb = 2.0 ** -int(q.f_x[i])
-        err = np.abs(tr.x[:, i] * lsb - xf[:, i])
-        got = float(err.max())
+        u, y = steer_rounding(q, es, sig, y0i, w, _costates(AT, sig, c))
+        got = _replay(q, sig, y0i, u, y)
         if best is None or got > best.value:
-            best = Adversarial(got, float(v), sign, sig, y0, w)
+            best = Adversarial(got, float(v), sign, sig, y0, w[:, :m + 2])
     return best
