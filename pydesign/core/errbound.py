@@ -228,11 +228,42 @@ class _AugEllipsoid:
 
         Qv = checked_invariant_ellipsoid(self.At, self.H, self.z0, lam, Q, mu, mu_floor=1e-14)
         if Qv is None:
+            Qv = self._repaired(lam, Q, mu)
+        if Qv is None:
             return None
         Qi = np.linalg.inv(Qv)
         r = np.sqrt(np.einsum("in,nm,im->i", self.R, Qi, self.R)) * (1 + 1e-9)
         r = np.abs(self.rc) * (1 + 1e-12) + r
         return r if np.all(np.isfinite(r)) else None
+
+
+    def _repaired(self, lam: float, Q: np.ndarray, mu: np.ndarray) -> np.ndarray | None:
+        """A solution that misses the check by the solver's tolerance (a
+        largest eigenvalue ``eps > 0`` of some mode's block): with ``Q >=
+        q_min I``, raising ``lam`` by ``eps / q_min`` and every ``mu`` by
+        ``eps`` subtracts at least ``eps I`` from each block; the checker
+        then scales ``(Q, mu)`` so that ``lam + sum(mu) <= 1`` (a slightly
+        larger ellipsoid). Re-checked from scratch; None if it still fails."""
+        Qs = (Q + Q.T) / 2
+        muv = np.maximum(mu, 0)
+        if not (np.all(np.isfinite(Qs)) and np.all(np.isfinite(muv))):
+            return None
+        q_min = float(np.linalg.eigvalsh(Qs)[0])
+        if not q_min > 0:
+            return None
+        eps = 0.0
+        for k in range(len(self.At)):
+            Ak, Hk = self.At[k], self.H[k]
+            blk = np.block([[Ak.T @ Qs @ Ak - lam * Qs, Ak.T @ Qs @ Hk],
+                            [Hk.T @ Qs @ Ak, Hk.T @ Qs @ Hk - np.diag(muv[k])]])
+            eps = max(eps, float(np.linalg.eigvalsh((blk + blk.T) / 2)[-1]))
+        eps = 2 * eps + 1e-15 * max(1.0, float(np.abs(Qs).max()))
+        lam2 = lam + eps / q_min
+        if not lam2 < 1:
+            return None
+        from .quantize import checked_invariant_ellipsoid
+
+        return checked_invariant_ellipsoid(self.At, self.H, self.z0, lam2, Qs, muv + eps, mu_floor=1e-14)
 
 
 def switched_bound(es: ErrorSystem, rows: np.ndarray, scale: np.ndarray, rho: float,
@@ -250,18 +281,15 @@ def switched_bound(es: ErrorSystem, rows: np.ndarray, scale: np.ndarray, rho: fl
             continue
         sdp = _AugEllipsoid(es, rows, s, solver, zc=zc)
         # large models: one decay rate (each structured solve costs seconds);
-        # small ones: a grid, then the two midpoints around its best rate
-        # (an end of the grid: one step beyond it instead)
+        # small ones: two, then one step beyond the better one
         got = {}
-        for f in ((0.6, 0.35, 0.2) if not sdp.structured else (0.4,)):
+        for f in ((0.5, 0.3) if not sdp.structured else (0.4,)):
             got[f] = sdp.solve(1.0 - (1.0 - rho ** 2) * f)
         ok = {f: float(np.sum(b)) for f, b in got.items() if b is not None}
-        if len(got) > 1 and ok:
-            fs = sorted(got)
-            j = fs.index(min(ok, key=ok.get))
-            for f in (np.sqrt(fs[j] * fs[j - 1]) if j > 0 else fs[0] / 2,
-                      np.sqrt(fs[j] * fs[j + 1]) if j + 1 < len(fs) else (1 + fs[-1]) / 2):
-                got[float(f)] = sdp.solve(1.0 - (1.0 - rho ** 2) * f)
+        if len(got) > 1:      # one more rate beyond the better end (0.2 or 0.65; both if neither verified)
+            for f in ([0.2] if ok.get(0.3, np.inf) <= ok.get(0.5, np.inf) else []) + \
+                    ([0.65] if ok.get(0.5, np.inf) <= ok.get(0.3, np.inf) else []):
+                got[f] = sdp.solve(1.0 - (1.0 - rho ** 2) * f)
         for b in got.values():
             if b is not None:
                 best = b if best is None else np.minimum(best, b)
@@ -332,10 +360,12 @@ def _greedy_sweep(A, B, BT, C, z, wc, half) -> np.ndarray:
     return np.array(new, dtype=np.int64)
 
 
-def worst_sequence(es: ErrorSystem, c_end: np.ndarray, N: int, iters: int = 8, rounding: bool = False):
+def worst_sequence(es: ErrorSystem, c_end: np.ndarray, N: int, iters: int = 8, rounding: bool = False,
+                   starts: int = 1):
     """Mode sequence, start and inputs maximising ``c_end' z[N]`` by the
     maximum principle (every constant mode, then greedy Hamiltonian sweeps
-    until no gain). ``rounding`` False: w only (rounding at 0); True: the
+    until no gain, from the best constant mode; see ``starts``).
+    ``rounding`` False: w only (rounding at 0); True: the
     rounding as a free input in its box too (the bound's model; the
     returned ``w`` (N, d + n) then ends with the rounding wanted).
     Returns (value, sig, y0, w)."""
@@ -353,17 +383,25 @@ def worst_sequence(es: ErrorSystem, c_end: np.ndarray, N: int, iters: int = 8, r
         y0 = es.y_hi if s > 0 else es.y_lo
         return float((V @ wc + np.abs(V) @ half).sum()) + s * y0, C, y0
 
-    best = max(((value(np.full(N, k))[0], np.full(N, k)) for k in range(M)), key=lambda t: t[0])
-    sig, cur = best[1], -np.inf
-    best = (best[0], sig.copy())
-    for _ in range(iters):
-        v, C, y0 = value(sig)
-        if v > best[0]:
-            best = (v, sig.copy())
-        if v <= cur + 1e-12 * abs(cur):
-            break
-        cur = v
-        sig = _greedy_sweep(es.A, B, BT, C, y0 * es.s0, wc, half)
+    const = sorted(((value(np.full(N, k))[0], k) for k in range(M)), reverse=True)
+    best = (const[0][0], np.full(N, const[0][1]))
+    # the sweeps stop in local optima: ``starts > 1`` also from the next
+    # best constant modes and one seeded random sequence of 50-step blocks
+    # (fuser: ~10 % more, at ~3x the cost)
+    n_starts, starts = starts, [np.full(N, k) for _, k in const[:starts]]
+    if M > 1 and n_starts > 1:
+        rng = np.random.default_rng(len(starts))
+        starts.append(np.repeat(rng.integers(0, M, N // 50 + 1), 50)[:N])
+    for sig in starts:
+        cur = -np.inf
+        for _ in range(iters):
+            v, C, y0 = value(sig)
+            if v > best[0]:
+                best = (v, sig.copy())
+            if v <= cur + 1e-12 * abs(cur):
+                break
+            cur = v
+            sig = _greedy_sweep(es.A, B, BT, C, y0 * es.s0, wc, half)
     v, sig = best
     _, C, y0 = value(sig)
     V = np.einsum("tnd,tn->td", B[sig], C[1:])
