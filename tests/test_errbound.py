@@ -22,18 +22,22 @@ FUSER = Path(__file__).resolve().parent.parent / "examples" / "fuser.toml"
 def builds():
     cache = {}
 
-    def get(real, bits):
-        if (real, bits) not in cache:
-            cache[real, bits] = pipeline.build(FUSER, coef_bits=bits, realization=real)
-        return cache[real, bits]
+    def get(real, bits, state_bits=32):
+        if (real, bits, state_bits) not in cache:
+            cache[real, bits, state_bits] = pipeline.build(FUSER, coef_bits=bits, realization=real,
+                                                           state_bits=state_bits)
+        return cache[real, bits, state_bits]
     return get
 
 
-# the points that failed the 4x before the steered search and the centred
-# ellipsoid (delta 12: 4.6x, shift 24: 5.1x, delta 32: 24x)
-@pytest.mark.parametrize("real,bits", [("delta", 12), ("shift", 24), ("delta", 32)])
-def test_certified_bound_above_and_within_4x_of_the_adversarial_search(builds, real, bits):
-    c = builds(real, bits).certificate
+# the points that failed the 4x before the steered search, the centred
+# ellipsoid and its tolerance repair (delta 12: 4.6x, shift 24: 5.1x, delta
+# 32: 24x; 16-bit states: the ellipsoid missed its check by 1e-6 relative,
+# so the common-P fallback, 150x)
+@pytest.mark.parametrize("real,bits,state_bits", [("delta", 12, 32), ("shift", 24, 32), ("delta", 32, 32),
+                                                  ("delta", 16, 16)])
+def test_certified_bound_above_and_within_4x_of_the_adversarial_search(builds, real, bits, state_bits):
+    c = builds(real, bits, state_bits).certificate
     assert c.certified and c.estimate_error_method == "ellipsoid"
     assert max(c.mode_error) <= c.estimate_error_bound
     assert c.adversarial_error <= c.estimate_error_bound <= 4 * c.adversarial_error, \
@@ -69,3 +73,34 @@ def test_steered_rounding_realises_the_linear_worst_case(builds):
         np.floor(w[:, m] * 2.0 ** q.f_T + 0.5).astype(np.int64))
     assert steered <= r.certificate.estimate_error_bound
     assert steered >= 0.8 * v > 2 * plain, (steered, v, plain)
+
+
+def test_worst_start_takes_the_init_rounding(builds):
+    """With 16-bit states the coarse state formats (LSB up to 256 degC) make
+    the init requantization error large: ``errbound.worst_start`` picks the
+    sensor reading whose roundings push the costate's value up, never below
+    the linear model's end of the range."""
+    from pydesign.core.fixedpoint import requantize
+
+    r = builds("delta", 16, 16)
+    q = r.quantized
+    lo, hi = quantize.input_box(r.model)
+    m, n = q.n_heaters, q.n_states
+    es = errbound.error_system(q, lo, hi, float(lo[m]), float(hi[m]))
+    assert np.any(q.f_x < q.f_T - 4)
+    c = np.zeros(2 * n)
+    c[n + q.estimate_index] = -1.0
+    N = errbound.horizon(es.A)
+    _, sig, y0, _ = errbound.worst_sequence(es, c, N, rounding=True)
+    c0 = errbound._costates(np.transpose(es.A, (0, 2, 1)), sig, c)[0]
+
+    def value(y):
+        xh = np.array([requantize(y, q.f_T, int(f), q.state_width)[0] * 2.0 ** -int(f) for f in q.f_x])
+        return float(c0[:n].sum() * y * 2.0 ** -q.f_T + c0[n:] @ (xh - y * 2.0 ** -q.f_T))
+    plain = to_fixed(y0, q.f_T)
+    got = errbound.worst_start(q, es, c0, plain)
+    assert lo[m] <= got * 2.0 ** -q.f_T <= hi[m]
+    assert value(got) >= value(plain)
+    rng = np.random.default_rng(1)
+    ys = rng.integers(int(lo[m] * 2 ** q.f_T), int(hi[m] * 2 ** q.f_T), 200)
+    assert value(got) >= max(value(int(y)) for y in ys)

@@ -526,6 +526,37 @@ def steer_rounding(q, es: ErrorSystem, sig: np.ndarray, y0i: int, w: np.ndarray,
     return u, out[:, m]
 
 
+def worst_start(q, es: ErrorSystem, c0: np.ndarray, y0i: int) -> int:
+    """The start reading (Q(f_T)) maximising ``c0' z0`` exactly, ``z0 =
+    [x0; xh0 - x0]`` with the float start ``x0 = y0 1`` and the integer
+    ``init`` (``reference.init_state``): the init requantization of a state
+    coarser than Q(f_T) errs by up to half its LSB, depending on the low
+    bits of ``y0``. Candidates: ``y0i`` (the linear model's end of the
+    sensor range), both ends, and, for every such state, the readings at
+    and just below each half-LSB point of its grid in the range."""
+    from .fixedpoint import requantize
+
+    n = q.n_states
+    ilo = int(np.ceil(es.y_lo * 2.0 ** q.f_T))
+    ihi = int(np.floor(es.y_hi * 2.0 ** q.f_T))
+    cand = {int(min(max(y0i, ilo), ihi)), ilo, ihi}
+    for f in sorted({int(f) for f in q.f_x if f < q.f_T}):
+        step = 1 << (q.f_T - f)                  # the state's LSB in Q(f_T) units
+        k0, k1 = (ilo - step // 2) // step, (ihi - step // 2) // step + 1
+        if k1 - k0 > 2048:                       # a fine grid: its rounding is negligible
+            continue
+        for k in range(k0, k1 + 1):
+            for y in (k * step + step // 2, k * step + step // 2 - 1):
+                if ilo <= y <= ihi:
+                    cand.add(y)
+
+    def value(y):
+        xh = np.array([requantize(y, q.f_T, int(f), q.state_width)[0] * 2.0 ** -int(f) for f in q.f_x])
+        x0 = y * 2.0 ** -q.f_T
+        return float(c0[:n] @ np.full(n, x0) + c0[n:] @ (xh - x0))
+    return max(sorted(cand), key=value)
+
+
 def adversarial(q, model, es: ErrorSystem, N: int | None = None) -> Adversarial:
     """Largest ``|estimate_fixed - estimate_float|`` [degC] found, through
     ``reference.run_fixed`` and ``run_float`` on the same integer inputs,
@@ -545,8 +576,9 @@ def adversarial(q, model, es: ErrorSystem, N: int | None = None) -> Adversarial:
         c = np.zeros(2 * n)
         c[n + q.estimate_index] = sign
         v, sig, y0, w = worst_sequence(es, c, N, rounding=True)
-        y0i = to_fixed(y0, q.f_T)
-        u, y = steer_rounding(q, es, sig, y0i, w, _costates(AT, sig, c))
+        C = _costates(AT, sig, c)
+        y0i = worst_start(q, es, C[0], to_fixed(y0, q.f_T))
+        u, y = steer_rounding(q, es, sig, y0i, w, C)
         got = _replay(q, sig, y0i, u, y)
         if best is None or got > best.value:
             best = Adversarial(got, float(v), sign, sig, y0, w[:, :m + 2])
