@@ -281,15 +281,20 @@ def switched_bound(es: ErrorSystem, rows: np.ndarray, scale: np.ndarray, rho: fl
             continue
         sdp = _AugEllipsoid(es, rows, s, solver, zc=zc)
         # large models: one decay rate (each structured solve costs seconds);
-        # small ones: two, then one step beyond the better one
+        # small ones: two, then outwards from the better one
         got = {}
         for f in ((0.5, 0.3) if not sdp.structured else (0.4,)):
             got[f] = sdp.solve(1.0 - (1.0 - rho ** 2) * f)
-        ok = {f: float(np.sum(b)) for f, b in got.items() if b is not None}
-        if len(got) > 1:      # one more rate beyond the better end (0.2 or 0.65; both if neither verified)
-            for f in ([0.2] if ok.get(0.3, np.inf) <= ok.get(0.5, np.inf) else []) + \
-                    ([0.65] if ok.get(0.5, np.inf) <= ok.get(0.3, np.inf) else []):
-                got[f] = sdp.solve(1.0 - (1.0 - rho ** 2) * f)
+        val = {f: (float(np.sum(b)) if b is not None else np.inf) for f, b in got.items()}
+        if len(got) > 1:      # walk beyond the better end while it improves (both ways if neither verified)
+            for walk, better in (((0.2, 0.12), val[0.3] <= val[0.5]), ((0.65, 0.8), val[0.5] <= val[0.3])):
+                prev = 0.3 if walk[0] < 0.3 else 0.5
+                for f in walk if better else ():
+                    got[f] = b = sdp.solve(1.0 - (1.0 - rho ** 2) * f)
+                    val[f] = float(np.sum(b)) if b is not None else np.inf
+                    if not val[f] < val[prev]:
+                        break
+                    prev = f
         for b in got.values():
             if b is not None:
                 best = b if best is None else np.minimum(best, b)
