@@ -562,7 +562,8 @@ def worst_start(q, es: ErrorSystem, c0: np.ndarray, y0i: int) -> int:
     return max(sorted(cand), key=value)
 
 
-def adversarial(q, model, es: ErrorSystem, N: int | None = None) -> Adversarial:
+def adversarial(q, model, es: ErrorSystem, N: int | None = None, starts: int = 1,
+                n_cand: int = 1024) -> Adversarial:
     """Largest ``|estimate_fixed - estimate_float|`` [degC] found, through
     ``reference.run_fixed`` and ``run_float`` on the same integer inputs,
     for ``+-e_est``: the worst sequence of the error system with the
@@ -580,10 +581,10 @@ def adversarial(q, model, es: ErrorSystem, N: int | None = None) -> Adversarial:
     for sign in (1, -1):
         c = np.zeros(2 * n)
         c[n + q.estimate_index] = sign
-        v, sig, y0, w = worst_sequence(es, c, N, rounding=True)
+        v, sig, y0, w = worst_sequence(es, c, N, rounding=True, starts=starts)
         C = _costates(AT, sig, c)
         y0i = worst_start(q, es, C[0], to_fixed(y0, q.f_T))
-        u, y = steer_rounding(q, es, sig, y0i, w, C)
+        u, y = steer_rounding(q, es, sig, y0i, w, C, n_cand=n_cand)
         got = _replay(q, sig, y0i, u, y)
         if best is None or got > best.value:
             best = Adversarial(got, float(v), sign, sig, y0, w[:, :m + 2])
