@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import tomllib
 
 import numpy as np
 import pytest
@@ -14,6 +15,8 @@ from pydesign.core import model as _model, pipeline, spec as _spec
 from pydesign.core.fixedpoint import INT32_MAX, INT32_MIN, to_fixed
 from pydesign.core.reference import run_fixed, run_float
 from pydesign.errors import DesignError
+
+import example_text
 from pydesign.studies import fit
 from pydesign.studies.data import Log
 from pydesign.verify import check
@@ -202,7 +205,12 @@ def test_identify_uses_the_per_mode_sensor_lag():
     per-mode sensor rows as model.build for a template with sensor_T."""
     from pydesign.studies import identify
 
+    # identify's network models the reading up to the sensor's DC gain and
+    # offset (fit divides them out of the logs first): compare at gain 1
     text = FUSER_TOML.read_text()
+    text = "".join(ln for ln in text.splitlines(True) if not ln.strip().startswith("sensor_T"))
+    if "gain" in tomllib.loads(text).get("sensor", {}):
+        text = example_text.drop_key(text, "sensor", "gain")
     name = _spec.parse(text, "f.toml").modes[1].name
     sp = _spec.parse(text.replace(f'name = "{name}"\n', f'name = "{name}"\nsensor_T = 5.5\n', 1), "t.toml")
     N = len(sp.thermal.nodes)
