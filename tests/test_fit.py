@@ -1,6 +1,9 @@
 """pydesign fit: sensor gain / disturbance in the spec, scoring, the fit command."""
 from __future__ import annotations
 
+import json
+import math
+
 import numpy as np
 import pytest
 
@@ -306,3 +309,17 @@ def test_observer_settings_ranked_on_the_final_model_too():
     e.score, e.train_score = 0.95, 0.96
     group.append(e)
     assert sorted(group, key=fit.robust_cost(group))[0] is e
+
+
+def test_candidates_record_validation_and_training_peak(small_fit):
+    """Every validated candidate records its validation max |error| (>= its RMS);
+    the winner's matches the winner's validation score, and its final-model
+    training max is recorded (>= its training RMS); both reach fit.json."""
+    fr, out = small_fit
+    ok = [c for c in fr.candidates if math.isfinite(c.score)]
+    assert ok and all(c.val_max >= c.score for c in ok)
+    w = fr.winner
+    assert w.val_max == pytest.approx(fr.validation["score"]["after_startup"]["max"], rel=1e-9)
+    assert math.isfinite(w.train_max) and w.train_max >= w.train_score
+    js = json.loads((out / "fit.json").read_text())
+    assert js["winner"]["val_max"] == pytest.approx(w.val_max)

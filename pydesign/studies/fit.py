@@ -177,6 +177,8 @@ class Candidate:
     note: str = ""
     layer: bool = False         # a surface layer node ahead of the template's node 0 (layer_template)
     train_score: float = math.nan   # the final model's float observer on the training logs [K]
+    val_max: float = math.nan       # validation max |error| after start-up [K] (diagnostic, fit.json)
+    train_max: float = math.nan     # the final model's max |error| on the training logs [K] (diagnostic)
 
     def label(self) -> str:
         r = self.region
@@ -751,7 +753,8 @@ def fit(train_paths: Sequence[str | Path], config: str | Path | None = None,
                   for lg in ho]
             per.append(_val_rms(fr))
             runs += fr
-        c.score = _val_rms(runs)
+        sc = _score.score_logs(runs)["after_startup"]
+        c.score, c.val_max = sc["rms"], sc["max"]
         c.per_fold = per
         return c
 
@@ -889,9 +892,9 @@ def fit(train_paths: Sequence[str | Path], config: str | Path | None = None,
                 F, G, e = float_observer(observer_spec(tmpl_of[c.layer], ir, T, g, c.disturbance,
                                                        c.region, c.objective, lv, c.noise_scale,
                                                        offset=off, T_modes=Tm))
-                c.train_score = _val_rms([(lg.t, lg.mode, run_observer(F, G, e, minus_offset(lg, off)),
-                                           lg.theta_true)
-                                          for lg in train])
+                sc = _score.score_logs([(lg.t, lg.mode, run_observer(F, G, e, minus_offset(lg, off)),
+                                         lg.theta_true) for lg in train])["after_startup"]
+                c.train_score, c.train_max = sc["rms"], sc["max"]
             except DesignError as err:
                 c.note = f"final model: {str(err)[:160]}"
 
