@@ -585,8 +585,6 @@ def _random_structured_problem(rng, n: int = 3, N: int = 7):
 
 
 def test_structured_hessian_matches_finite_differences():
-    from pydesign.core import sdp
-
     rng = np.random.default_rng(0)
     n, N = 3, 7
     pr = _random_structured_problem(rng, n, N)
@@ -604,8 +602,6 @@ def test_structured_hessian_matches_finite_differences():
 def test_structured_schur_matrix_primal_dual():
     """The primal-dual (HKM) Schur matrix ``<A_i, T1 A_j T2>`` with two
     different matrices equals the one from materialised ``A_i``."""
-    from pydesign.core import sdp
-
     rng = np.random.default_rng(1)
     n, N = 3, 7
     pr = _random_structured_problem(rng, n, N)

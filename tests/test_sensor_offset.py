@@ -12,7 +12,7 @@ import pytest
 
 from pydesign.codegen import emit
 from pydesign.core import model as _model, pipeline, spec as _spec
-from pydesign.core.fixedpoint import INT32_MAX, INT32_MIN, to_fixed
+from pydesign.core.fixedpoint import INT32_MAX, to_fixed
 from pydesign.core.reference import run_fixed, run_float
 from pydesign.errors import DesignError
 

@@ -1465,7 +1465,6 @@ def solve_region_structured(drifts: np.ndarray, C: np.ndarray, region: Region,
     M, n, _ = drifts.shape
     if C.shape[0] != 1:
         raise DesignError("the structured solver handles one sensor")
-    drifts0, C0m = drifts, C
     # symmetric diagonal scaling x~ = S x (the region LMIs are congruent, only
     # the normalisation I <= P <= KAPPA I changes): S from the observability
     # Gramian of the mean drift, so weakly observable directions do not need
@@ -1662,7 +1661,6 @@ def _structured_optimise(sdp, objective, drifts, C, blocks, margin, Sd, P1, Y1, 
 
 def _max_lmis(pr, sdp, costs, n, M):
     """``t - cost_k(x) >= 0`` as 1 x 1 LMIs (objective h2, aggregate max)."""
-    q = n * (n + 1) // 2
     for k, a in enumerate(costs):
         sym, vec = {}, {}
         for name, (kind, size, off, cnt) in pr.groups.items():

@@ -365,15 +365,6 @@ class Problem:
                 dZ.append(Rj if corr is None else Rj - corr[j])
             return dx, dS, dZ
 
-        def nt_scaling(Lc, Zj):
-            """``W^-1`` of the NT scaling point ``W Z W = S`` (Todd, Toh and
-            Tutuncu): ``L_Z' L_S = U diag(sg) V'``, ``W^-1 = L_S^-T V diag(sg) V' L_S^-1``."""
-            Lz = np.linalg.cholesky(Zj)
-            _, sg, Vt = np.linalg.svd(Lz.T @ Lc)
-            Li = sla.solve_triangular(Lc, np.eye(Lc.shape[0]), lower=True, check_finite=False)
-            K = (Vt @ Li) * np.sqrt(sg)[:, None]
-            return K.T @ K
-
         it = 0
         hist = []
         while it < max_iter:
