@@ -291,8 +291,7 @@ def _error_system_bounds(q, box, rho_hat: float, adversarial: bool):
             # more search effort only where the bound is not yet within 4x
             # of what the search reached (issue 12's goal): mode sequences
             # from every constant mode and a random one (~3x the cost)
-            bound = mode_err[0] if q.n_modes == 1 else sw[0]
-            if q.n_modes > 1 and np.isfinite(bound) and bound > 4 * adv:
+            if q.n_modes > 1 and np.isfinite(sw[0]) and sw[0] > 4 * adv:
                 adv = max(adv, errbound.adversarial(q, None, es, starts=q.n_modes).value)
         except (ValueError, np.linalg.LinAlgError):
             pass

@@ -276,9 +276,11 @@ def switched_bound(es: ErrorSystem, rows: np.ndarray, scale: np.ndarray, rho: fl
     s = np.maximum(np.asarray(scale, float), 1e-300)
     s = 2.0 ** np.round(np.log2(s))
     best = None
-    for zc in (equilibrium_centre(es), None):
-        if zc is not None and not np.all(np.isfinite(zc)):
-            continue
+    zc0 = equilibrium_centre(es)
+    # the centred ellipsoid, then the zero-centred one (once: it is also the
+    # fallback when there is no finite centre)
+    centres = ([zc0] if zc0 is not None and np.all(np.isfinite(zc0)) else []) + [None]
+    for zc in centres:
         sdp = _AugEllipsoid(es, rows, s, solver, zc=zc)
         # large models: one decay rate (each structured solve costs seconds);
         # small ones: two, then outwards from the better one
