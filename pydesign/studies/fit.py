@@ -520,18 +520,17 @@ def sensor_pred_modes(Tm: np.ndarray, g: float, off: float, lg, Ts: float) -> np
 
 
 def fit_sensor_modes(logs, Ts: float, n_modes: int, T_start: float, g_start: float = 1.0,
-                     with_offset: bool = False, T_base: float | None = None) -> tuple:
+                     with_offset: bool = False) -> tuple:
     """Least-squares per-mode sensor lags (modes with at least
     ``MIN_SENSOR_S`` of data in ``logs``), one DC gain and optionally an
-    offset. A mode with less data keeps ``T_base`` (default ``T_start``).
+    offset. A mode with less data keeps ``T_start``.
     Returns ``(Tm (n_modes,), g, off, own)`` with ``own`` the modes that got
     their own lag."""
-    dt = Ts
     sec = np.zeros(n_modes)
     for lg in logs:
-        sec += np.bincount(lg.mode.astype(int), minlength=n_modes)[:n_modes] * dt
+        sec += np.bincount(lg.mode.astype(int), minlength=n_modes)[:n_modes] * Ts
     own = [k for k in range(n_modes) if sec[k] >= MIN_SENSOR_S]
-    Tb = float(T_base if T_base is not None else T_start)
+    Tb = float(T_start)
 
     def unpack(p):
         Tm = np.full(n_modes, Tb)
@@ -580,8 +579,7 @@ def select_sensor(train, fls, Ts: float, T_start: float, n_modes: int | None = N
             preds["offset"] = lambda lg, To=To, go=go, oo=oo: sensor_pred(To, go, oo, lg, Ts)
         for k in ("mode_lag", "mode_lag+offset"):
             if k in res:
-                Tm, gm, om, _ = fit_sensor_modes(tr, Ts, n_modes, s.T, s.g, k.endswith("offset"),
-                                                 T_base=s.T)
+                Tm, gm, om, _ = fit_sensor_modes(tr, Ts, n_modes, s.T, s.g, k.endswith("offset"))
                 preds[k] = lambda lg, Tm=Tm, gm=gm, om=om: sensor_pred_modes(Tm, gm, om, lg, Ts)
         for lg in ho:
             for k, f in preds.items():
@@ -600,7 +598,7 @@ def select_sensor(train, fls, Ts: float, T_start: float, n_modes: int | None = N
         T, g, off = fit_sensor_offset(train, Ts, sf.T, sf.g)
     else:
         Tm, g, off, own = fit_sensor_modes(train, Ts, n_modes, sf.T, sf.g,
-                                           model.endswith("offset"), T_base=sf.T)
+                                           model.endswith("offset"))
         T = sf.T   # the network fit's lag and that of modes without data of their own
         T_modes = [float(f"{Tm[k]:.5g}") if k in own else None for k in range(n_modes)]
     off = round(off, 3)   # a tidy design-file value (1 mK; the observer uses this one)
@@ -861,6 +859,7 @@ def fit(train_paths: Sequence[str | Path], config: str | Path | None = None,
                 c.score)
 
     winner = result = text = ident = None
+    train_c = corr(train)        # the training logs with the sensor's gain and offset taken out
     structs_tried = []
     for c0 in sorted(ok, key=cost):
         st = c0.struct
@@ -871,7 +870,7 @@ def fit(train_paths: Sequence[str | Path], config: str | Path | None = None,
         say(f"final network fit on all logs: N = {c0.nodes}"
             f"{' (surface layer)' if c0.layer else ''}, overrides {c0.overrides}")
         try:
-            ir = fit_network(tmpl_of[c0.layer], corr(train), c0.nodes, c0.overrides, strict=True,
+            ir = fit_network(tmpl_of[c0.layer], train_c, c0.nodes, c0.overrides, strict=True,
                              ftol=1e-8, shared=shared)
         except DesignError as e:
             for c in group:
@@ -884,7 +883,7 @@ def fit(train_paths: Sequence[str | Path], config: str | Path | None = None,
         # the observer settings of this structure, on the final model: its float
         # observer on the training logs (after start-up) -- settings validated on
         # the fold models need not suit the model refitted on all logs
-        lv = noise_levels(ir, corr(train), T, g, Ts)
+        lv = noise_levels(ir, train_c, T, g, Ts)
         say(f"observer settings on the final model: {len(group)} candidates on the training logs")
 
         def on_final(c):
