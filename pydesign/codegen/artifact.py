@@ -463,8 +463,7 @@ def _parse(doc: dict, where: str) -> Artifact:
         if not n or len(qd["f_x"]) != n or not isinstance(fv, list):
             raise _Malformed("f_x / fv do not match the states")
         nv = len(fv)
-        if not isinstance(qd.get("y_offset", 0), int) or isinstance(qd.get("y_offset", 0), bool) \
-                or not -(1 << 31) < qd.get("y_offset", 0) < (1 << 31):
+        if not -(1 << 31) < _int(qd.get("y_offset", 0)) < (1 << 31):
             raise _Malformed("y_offset must be an int32")
         key = "estimate"
         est = _int(doc["estimate"]["state_index"])

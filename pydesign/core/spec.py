@@ -12,7 +12,7 @@ import math
 import re
 import tomllib
 from pathlib import Path
-from typing import Annotated, Literal, Optional, Union
+from typing import Annotated, ClassVar, Literal, Optional, Union
 
 from pydantic import (BaseModel, ConfigDict, Field, ValidationError, field_validator, model_serializer,
                       model_validator)
@@ -57,6 +57,24 @@ NonNeg = Annotated[float, Field(ge=0, allow_inf_nan=False, le=HUGE)]
 
 class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False, strict=True)
+
+
+class _Canonical(_Strict):
+    """A section whose optional keys added after the first release are left
+    out of the dump while they hold their default (``omit_when``: field ->
+    default), so the canonical dump (the hash of a dict spec) of a design
+    that does not use them stays what it was."""
+
+    omit_when: ClassVar[dict[str, object]] = {}
+
+    @model_serializer(mode="wrap")
+    def _dump(self, handler):
+        d = handler(self)
+        if isinstance(d, dict):
+            for key, default in self.omit_when.items():
+                if getattr(self, key) == default:
+                    d.pop(key, None)
+        return d
 
 
 class Coupling(_Strict):
@@ -154,7 +172,7 @@ class StateSpace(_Strict):
         return self
 
 
-class Mode(_Strict):
+class Mode(_Canonical):
     """An operation mode. Thermal models may override per node ``C``,
     ``loss``, ``heater_gain``, add/replace ``couplings`` and give the
     sensor lag in this mode ``sensor_T`` [s] (default ``[sensor] T``: a
@@ -170,16 +188,9 @@ class Mode(_Strict):
     B: Optional[list[list[Num]]] = None
     sensor_T: Optional[Pos] = None
 
-    _n = field_validator("name")(_ident)
+    omit_when: ClassVar[dict[str, object]] = {"sensor_T": None}
 
-    @model_serializer(mode="wrap")
-    def _dump(self, handler):
-        # no "sensor_T" key when absent: the canonical dump (the hash of a
-        # dict spec) of a design without per-mode sensor lags stays the same
-        d = handler(self)
-        if self.sensor_T is None and isinstance(d, dict):
-            d.pop("sensor_T", None)
-        return d
+    _n = field_validator("name")(_ident)
 
     @field_validator("A", "B")
     @classmethod
@@ -208,7 +219,7 @@ class SensorAdc(_Strict):
         return self
 
 
-class Sensor(_Strict):
+class Sensor(_Canonical):
     """The temperature sensor: lag ``T`` [s] and DC gain ``gain`` [1]
     (``T dy/dt = gain * dtheta - y`` in deviations from ambient; eq. 5 has
     ``gain = 1``; thermal models), a constant ``offset`` [K] of the reading
@@ -224,22 +235,14 @@ class Sensor(_Strict):
     max: Num = 300.0
     adc: Optional[SensorAdc] = None
 
+    omit_when: ClassVar[dict[str, object]] = {"adc": None, "offset": 0.0}
+
     @model_validator(mode="after")
     def _range(self):
         if not self.min < self.max:
             raise ValueError("sensor min must be below max")
         return self
 
-    @model_serializer(mode="wrap")
-    def _dump(self, handler):
-        # no "adc" / "offset" key when absent / 0: the canonical dump (the
-        # hash of a dict spec) of a design without them stays what it was
-        d = handler(self)
-        if self.adc is None and isinstance(d, dict):
-            d.pop("adc", None)
-        if self.offset == 0.0 and isinstance(d, dict):
-            d.pop("offset", None)
-        return d
 
 
 class Disturbance(_Strict):

@@ -544,8 +544,8 @@ def _row(name: str, st: dict, dff: np.ndarray, late: dict) -> dict:
             "rms_ratio_sensor_over_multi_after_startup": _ratio(late["sensor"]["rms"], late["multi"]["rms"]),
             "rms_ratio_sensor_over_single_after_startup": _ratio(late["sensor"]["rms"],
                                                                  late["single"]["rms"]),
-            "sigma_ratio": m["std"] / s["std"] if s["std"] > 0 else float("inf"),
-            "mean_ratio": abs(m["mean"]) / abs(s["mean"]) if s["mean"] != 0 else float("inf"),
+            "sigma_ratio": _ratio(m["std"], s["std"]),
+            "mean_ratio": _ratio(abs(m["mean"]), abs(s["mean"])),
             "rms_sensor": st["sensor"]["rms"], "rms_modelfree": st["modelfree"]["rms"],
             "rms_single": s["rms"], "rms_multi": m["rms"], "max_multi": m["max"],
             "rms_fixed_vs_float": _rms(dff)}
