@@ -48,8 +48,11 @@ class PipelineResult:
     adc: Optional[_spec.SensorAdc] = None
 
 
-def run(spec: _spec.Spec, spec_hash: str, spec_name: str = "spec") -> PipelineResult:
-    """spec -> model -> discretize -> design -> quantize -> certify."""
+def design_stage(spec: _spec.Spec):
+    """spec -> model -> discretize -> design with every ``[design]`` and
+    ``[region]`` setting of ``spec`` (the "h2" noise levels included): the
+    one place that maps the design file onto :func:`design.design`.
+    Returns ``(model, sampled, design)``; DesignError as the stages raise."""
     model = _model.build(spec)
     sampled = _discretize.discretize(model)
     region = _regions.region_from_dict(spec.region.model_dump())
@@ -57,6 +60,12 @@ def run(spec: _spec.Spec, spec_hash: str, spec_name: str = "spec") -> PipelineRe
     des = _design.design(sampled, region, method=d.method, objective=d.objective,
                          margin=d.margin, solver=d.solver, process_noise=d.process_noise,
                          sensor_noise=d.sensor_noise, h2_aggregate=d.h2_aggregate)
+    return model, sampled, des
+
+
+def run(spec: _spec.Spec, spec_hash: str, spec_name: str = "spec") -> PipelineResult:
+    """spec -> model -> discretize -> design -> quantize -> certify."""
+    model, sampled, des = design_stage(spec)
     heater_bits = [h.frac_bits for h in spec.thermal.heaters] if spec.thermal else \
         [s.frac_bits for s in spec.statespace.inputs]
     q = _quantize.quantize(sampled, des, spec.fixed_point, heater_bits)

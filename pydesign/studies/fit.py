@@ -62,11 +62,9 @@ from . import identify as _identify
 from . import paper as _paper
 from . import score as _score
 from . import toml_writer as _toml_writer
-from ..core import design as _design
-from ..core import discretize as _discretize
 from ..core import model as _model
+from ..core import pipeline as _pipeline
 from ..core import quantize as _quantize
-from ..core import regions as _regions
 from ..core import spec as _spec
 from .. import resources as _resources
 from ..errors import DesignError
@@ -437,13 +435,7 @@ def observer_spec(template, ir, T: float, g: float, disturbance: bool, region: d
 def float_observer(sp):
     """Design only (no quantization): ``(F, G, estimate index)`` of the
     absolute-temperature observer, or DesignError."""
-    mdl = _model.build(sp)
-    sd = _discretize.discretize(mdl)
-    reg = _regions.region_from_dict(sp.region.model_dump())
-    d = sp.design
-    des = _design.design(sd, reg, method=d.method, objective=d.objective, margin=d.margin,
-                         solver=d.solver, process_noise=d.process_noise,
-                         sensor_noise=d.sensor_noise, h2_aggregate=d.h2_aggregate)
+    mdl, sd, des = _pipeline.design_stage(sp)
     F, G = _quantize.observer_matrices(sd, des)
     return F, G, mdl.estimate_index
 

@@ -82,11 +82,8 @@ class Group:
 
 def design_group(spec_text: str, spec_name: str, speed: float) -> Group:
     """Design one speed (a worker task): LMI design + the state bound SDP."""
-    from ...core import design as _design
-    from ...core import discretize as _discretize
-    from ...core import model as _model
+    from ...core import pipeline as _pipeline
     from ...core import quantize as _quantize
-    from ...core import regions as _regions
     from ...core import spec as _spec
 
     t0 = time.perf_counter()
@@ -94,14 +91,7 @@ def design_group(spec_text: str, spec_name: str, speed: float) -> Group:
     label = region_label(spec, speed)
     try:
         sp = speed_spec(spec, speed)
-        mdl = _model.build(sp)
-        sampled = _discretize.discretize(mdl)
-        d = sp.design
-        # every [design] setting, as generate uses it (the "h2" noise levels too)
-        des = _design.design(sampled, _regions.region_from_dict(sp.region.model_dump()), method=d.method,
-                             objective=d.objective, margin=d.margin, solver=d.solver,
-                             process_noise=d.process_noise, sensor_noise=d.sensor_noise,
-                             h2_aggregate=d.h2_aggregate)
+        _, sampled, des = _pipeline.design_stage(sp)     # as generate designs it
     except DesignError as e:
         return Group(speed, label, False, error=str(e), seconds=time.perf_counter() - t0)
     bound = _quantize.state_bounds(sampled, des, sp.fixed_point.state_bound)
