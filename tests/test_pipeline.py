@@ -318,3 +318,63 @@ def test_memoised_rebuild_equals_a_fresh_build():
         assert getattr(hit.certificate, f) == getattr(fresh.certificate, f), f
     # exact keys: -0.0 and 0.0 (equal as floats) are different inputs
     assert memo.key(np.array([0.0])) != memo.key(np.array([-0.0])) and memo.key(0.0) != memo.key(-0.0)
+
+
+def _exact_plant_max(r, seeds=2, n_steps=4000, skip=600):
+    """Largest |fixed - float| estimate [degC] after start-up on the sweep's
+    exact sampled plant (no mismatch, no noise), through the integer model."""
+    from pydesign.studies import sweep
+
+    q, worst = r.quantized, 0.0
+    for idx in range(seeds):
+        tr = sweep.simulate_plant(r.model, n_steps, 7, idx, mismatch=0.0)
+        ui, ai = to_int(tr.u, q.f_u), to_int(tr.ambient.reshape(-1, 1), np.array([q.f_T]))
+        yi = to_int(tr.y_clean.reshape(-1, 1), np.array([q.f_T]))[:, 0]
+        U = np.column_stack([ui, ai]) if q.ambient_runtime else ui
+        fx = reference.run_fixed(q, int(yi[0]), tr.modes, U, yi)
+        fl, _ = reference.run_float(q, tr.y_clean[0], tr.modes, tr.u, tr.y_clean, tr.ambient)
+        worst = max(worst, float(np.abs(fx.est * 2.0 ** -q.f_T - fl)[skip:].max()))
+    return worst
+
+
+def test_dc_rounding_matches_float_dc_gain_at_no_step_cost(tmp_path):
+    """Issue 12, item 1 (``fixed_point.rounding = "dc"``): on the shipped
+    example at 16-bit coefficients (delta), the integers chosen by the
+    lattice search give the float design's DC gain from (u, y, ambient) to
+    the estimate within 1 LSB of the estimate in every mode (round to
+    nearest: 600-1200 LSB), with the same shifts, zero pattern and step
+    plan (so the same generated step: no instruction more), an exact
+    certificate, a bound within 4x of the adversarial search, the float
+    design's noise gain, and C bit-exact with the integer reference. The
+    exact-plant figure is recorded at its measured level (0.023 degC; issue
+    12's goal 0.02 is not met: the DC constraint costs dynamic accuracy)."""
+    import pydesign
+    from pydesign.codegen import emit
+    from pydesign.core import quantize
+    from pydesign.studies import sweep
+
+    near = pipeline.build(FUSER, coef_bits=16, realization="delta")
+    r = pipeline.build(FUSER, coef_bits=16, realization="delta", rounding="dc")
+    q, q0, c = r.quantized, near.quantized, r.certificate
+    lo, hi = quantize.input_box(r.model)
+    assert q.rounding == "dc" and q0.rounding == "nearest"
+    assert np.all(quantize.dc_error_lsb(q0, lo, hi) > 100)
+    dc = quantize.dc_error_lsb(q, lo, hi)
+    assert np.all(dc <= 1.0), dc
+    # the cost: same shifts, same multiplied coefficients, same row forms
+    assert np.array_equal(q.shift, q0.shift) and np.array_equal(q.coef != 0, q0.coef != 0)
+    assert not np.array_equal(q.coef, q0.coef)
+    def shape(plan):      # the code's structure (the offsets W / init are literals either way)
+        keys = ("index", "terms", "shift", "fast", "split", "form", "xa32")
+        return plan["n_coef"], plan["used"].tolist(), [tuple(rw[k] for k in keys) for rw in plan["rows"]]
+
+    assert shape(emit.step_plan(q)) == shape(emit.step_plan(q0))
+    assert c.certified and c.adversarial_error <= c.estimate_error_bound <= 4 * c.adversarial_error, c
+    m = q.n_heaters
+    ratio = sweep.noise_gain_per_mode(q.F_hat, q.G_hat[:, :, m], q.estimate_index) / \
+        sweep.noise_gain_per_mode(q.F, q.G[:, :, m], q.estimate_index)
+    assert np.all(ratio <= 1.1), ratio
+    worst = _exact_plant_max(r)
+    assert worst <= min(c.estimate_error_bound, 0.03), worst
+    out = pydesign.write(r, tmp_path / "dc")
+    assert pydesign.check(out, n_random=500).verdict.startswith("PASS")

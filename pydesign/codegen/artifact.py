@@ -168,7 +168,7 @@ class Artifact:
             acc_bound=np.array([md.acc_bound for md in self.modes], dtype=object),
             ambient_runtime=self.ambient_runtime, ambient_const=int(qd["ambient_const"]),
             estimate_index=self.estimate_index, realization=realization,
-            y_offset=self.y_offset)
+            y_offset=self.y_offset, rounding=qd.get("rounding", "nearest"))
 
     @property
     def y_offset(self) -> int:
@@ -250,6 +250,8 @@ def design_doc(result, files: dict, backend: str = "fixed") -> dict:
                       "ambient_runtime": bool(q.ambient_runtime), "ambient_const": int(q.ambient_const),
                       "estimate_index": int(q.estimate_index), "state_bound": q.state_bound,
                       "dc_error_lsb": _dc_lsb(result),
+                      # only when not the default: other documents stay byte-identical
+                      **({"rounding": q.rounding} if getattr(q, "rounding", "nearest") != "nearest" else {}),
                       # only when set: documents without an offset stay byte-identical
                       **({"y_offset": int(q.y_offset), "y_offset_degC": float(mdl.sensor_offset)}
                          if q.y_offset else {})},

@@ -66,6 +66,9 @@ class Quantized:
     y_offset : int, Q(f_T) sensor offset subtracted (saturated to int32)
         from every reading, ``init``'s included, before it enters ``v``
         (``[sensor] offset``; 0: none).
+    rounding : "nearest" (every coefficient rounded to nearest) or "dc"
+        (:func:`dc_preserving`: integers chosen so the DC gain matches the
+        float design's; same shifts, same zero pattern).
     """
 
     state_width: int
@@ -88,6 +91,7 @@ class Quantized:
     estimate_index: int
     realization: str = "shift"
     y_offset: int = 0
+    rounding: str = "nearest"
 
     @property
     def n_modes(self) -> int:
@@ -1263,6 +1267,12 @@ def quantize(sampled, design, fp, heater_frac_bits=None, state_bound=None) -> Qu
     args = (W, F, G, X, f_max, f_u, free_u, fT, ws, wc, fp.scaling, delta, lo, hi, model.estimate_index, design.P)
     f_x, f_u = memo.cached("formats", memo.key(*args), lambda: _search_formats(*args)[:2])
     fv, coef, shift, accb, F_hat, G_hat = _tables(W, f_x, f_u, fT, ws, wc, fp.scaling, delta, uniform=True)
+    if getattr(fp, "rounding", "nearest") == "dc":
+        coef = memo.cached("dc_rounding", memo.key(W, F, G, coef, shift, fv, f_x, lo, hi, fT, ws, wc, delta,
+                                                   model.estimate_index, DC_TARGET_LSB, DC_WEIGHTS),
+                           lambda: dc_preserving(coef, shift, fv, f_x, W, F, G, lo, hi, fT, ws, wc, delta,
+                                                 model.estimate_index))
+        F_hat, G_hat, accb = _dyadic_tables(coef, shift, fv, f_x, ws, delta)
     amb_const = 0 if model.ambient_runtime else to_fixed(model.ambient_value, fT)
     return Quantized(
         state_width=ws, coef_width=wc, scaling=fp.scaling,
@@ -1272,4 +1282,187 @@ def quantize(sampled, design, fp, heater_frac_bits=None, state_bound=None) -> Qu
         ambient_runtime=model.ambient_runtime, ambient_const=amb_const,
         estimate_index=model.estimate_index, realization="delta" if delta else "shift",
         y_offset=to_fixed(float(getattr(model, "sensor_offset", 0.0)), fT),
+        rounding=getattr(fp, "rounding", "nearest"),
     )
+
+
+# ------------------------------------------------ DC-preserving rounding
+#: largest DC mismatch [LSB of the estimate] a DC-preserving candidate may
+#: keep in a mode (issue 12: within 1 LSB; the float evaluation of the
+#: mismatch is good to ~1e-6 LSB)
+DC_TARGET_LSB = 0.9
+#: weights of the DC residual against the first-order dynamic error in the
+#: lattice problem of :func:`dc_preserving` (each gives one candidate)
+DC_WEIGHTS = (1e3, 3e3, 1e4, 3e4)
+
+
+def _dyadic_tables(coef, shift, fv, f_x, ws: int, delta: bool):
+    """``(F_hat, G_hat, acc_bound)`` of integer tables (as :func:`_tables`)."""
+    M, n, nv = coef.shape
+    expo = np.asarray(fv)[None, None, :] - np.asarray(f_x)[None, :, None] - np.asarray(shift)[:, :, None]
+    What = np.ldexp(coef.astype(np.float64), expo.astype(np.int64))
+    F_hat = What[:, :, :n] + (np.eye(n) if delta else 0.0)
+    vmax = operand_max(n, nv - n, ws)
+    accb = np.array([[acc_bound(coef[k, i], vmax, int(shift[k, i])) for i in range(n)] for k in range(M)],
+                    dtype=object)
+    return F_hat, What[:, :, n:], accb
+
+
+def _lll(B: np.ndarray, delta: float = 0.99, max_iter: int = 100_000) -> tuple[np.ndarray, np.ndarray]:
+    """LLL reduction of the rows of ``B`` (k, D) in floating point
+    (Cohen, Alg. 2.6.3): ``(B_red, U)`` with ``B_red = U @ B``, ``U``
+    unimodular int64. Only the search uses it: every result is checked."""
+    B = np.array(B, dtype=float)
+    k = B.shape[0]
+    U = np.eye(k, dtype=np.int64)
+    Bs, mu, Bn = np.zeros_like(B), np.zeros((k, k)), np.zeros(k)
+    for i in range(k):
+        v = B[i].copy()
+        for j in range(i):
+            mu[i, j] = (B[i] @ Bs[j]) / Bn[j] if Bn[j] > 0 else 0.0
+            v -= mu[i, j] * Bs[j]
+        Bs[i], Bn[i] = v, v @ v
+
+    def reduce(i, j):
+        q = np.round(mu[i, j])
+        if q:
+            B[i] -= q * B[j]
+            U[i] -= int(q) * U[j]
+            mu[i, :j] -= q * mu[j, :j]
+            mu[i, j] -= q
+
+    i, it = 1, 0
+    while i < k and it < max_iter:
+        it += 1
+        reduce(i, i - 1)
+        if Bn[i] < (delta - mu[i, i - 1] ** 2) * Bn[i - 1]:
+            m = mu[i, i - 1]
+            bn = Bn[i] + m * m * Bn[i - 1]
+            B[[i, i - 1]], U[[i, i - 1]] = B[[i - 1, i]], U[[i - 1, i]]
+            mu[[i, i - 1], :i - 1] = mu[[i - 1, i], :i - 1]
+            mnew, bni = (m * Bn[i - 1] / bn, Bn[i - 1] * Bn[i] / bn) if bn > 0 else (0.0, 0.0)
+            Bn[i - 1], Bn[i], mu[i, i - 1] = bn, bni, mnew
+            for j in range(i + 1, k):
+                t = mu[j, i]
+                mu[j, i] = mu[j, i - 1] - m * t
+                mu[j, i - 1] = t + mnew * mu[j, i]
+            i = max(i - 1, 1)
+        else:
+            for j in range(i - 2, -1, -1):
+                reduce(i, j)
+            i += 1
+    return B, U
+
+
+def _babai(B: np.ndarray, U: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Integer ``x`` with ``x @ B_orig`` near ``t`` (nearest plane on the
+    reduced rows ``B = U @ B_orig``)."""
+    Qm, R = np.linalg.qr(B.T)
+    y = Qm.T @ t
+    c = np.zeros(B.shape[0])
+    for i in range(B.shape[0] - 1, -1, -1):
+        c[i] = np.round((y[i] - R[i, i + 1:] @ c[i + 1:]) / R[i, i]) if R[i, i] != 0 else 0.0
+    return np.rint(c).astype(np.int64) @ U
+
+
+def dc_preserving(coef, shift, fv, f_x, W, F, G, lo, hi, fT: int, ws: int, wc: int, delta: bool,
+                  est: int) -> np.ndarray:
+    """Integer tables (M, n, nv) whose DC gain from ``w = [u, y, a]`` to the
+    estimate equals the float design's within ``DC_TARGET_LSB`` in every
+    mode (``fixed_point.rounding = "dc"``, issue 12), from the
+    round-to-nearest tables ``coef``: same shifts, same zero pattern, no
+    coefficient changes sign, the ARMv6-M split rows and the accumulator
+    bounds of ``coef`` kept (the step's cost is unchanged).
+
+    With ``Z = [K; I]`` (``K = (I - F)^-1 G``, the float DC gain) and
+    ``phi' = e_est' (I - F_hat)^-1``, the DC mismatch of the estimate is
+    exactly ``phi' (W_hat - W) Z`` (d,): a change of one integer
+    coefficient ``c_ij`` moves it by ``phi_i 2^e_ij Z_j`` (to first order;
+    ``phi`` is re-evaluated). Per mode, the integer change ``delta`` that
+    keeps both ``omega * |mismatch| (LSB)`` and the first-order dynamic
+    error ``sum mu_ij |c_ij + delta_ij - c_float_ij|`` (``mu``: the format
+    search's :func:`sensitivity` per unit) small is a closest-vector problem
+    in a lattice of dimension ~n nv: LLL + nearest plane (Babai), two
+    passes, for each weight of ``DC_WEIGHTS``. Of the candidates within
+    ``DC_TARGET_LSB``, the one with the smallest exact held-mode error bound
+    (``errbound.mode_l1``) is kept; when none is, the one with the smallest
+    mismatch (the nearest tables included)."""
+    from types import SimpleNamespace
+
+    from . import errbound
+
+    M, n, nv = coef.shape
+    d = nv - n
+    m = d - 2
+    cmax = (1 << (wc - 1)) - 1
+    wmax = np.maximum(np.abs(lo), np.abs(hi)) * 2.0 ** fT
+    expo = np.asarray(fv)[None, :] - np.asarray(f_x)[:, None]
+    S = sensitivity(F, G, lo, hi, float(lo[m]), float(hi[m]), est)[0]
+    split0 = _split_rows(coef, wc, shift, ws, delta)
+    out = coef.copy()
+    row = np.zeros((1, 2 * n))
+    row[0, n + est] = 1.0
+    eye = np.eye(n)
+    for k in range(M):
+        ek = expo - np.asarray(shift[k])[:, None]                  # (n, nv)
+        lsb = np.ldexp(1.0, ek)
+        try:
+            Z = np.vstack([np.linalg.solve(eye - F[k], G[k]), np.eye(d)])
+        except np.linalg.LinAlgError:
+            continue
+        cf = W[k] / lsb                                             # the float coefficients, in units
+
+        def mismatch(c):
+            Wh = c * lsb
+            phi = np.linalg.solve((eye - (Wh[:, :n] + (eye if delta else 0.0))).T, eye[est])
+            return phi, phi @ ((Wh - W[k]) @ Z) * wmax               # (n,), (d,) signed LSB
+
+        def admissible(c):
+            if np.abs(c).max() > cmax or np.any(np.sign(c) != np.sign(coef[k])):
+                return False
+            trial = out.copy()
+            trial[k] = c
+            if np.any(split0 & ~_split_rows(trial, wc, shift, ws, delta)):
+                return False
+            vmax = operand_max(n, nv - n, ws)
+            return all(acc_bound(c[i], vmax, int(shift[k, i])) <= INT64_MAX for i in range(n))
+
+        phi0, r0 = mismatch(coef[k].astype(float))
+        if np.abs(r0).sum() <= DC_TARGET_LSB:
+            continue
+        idx = [(i, j) for i in range(n) for j in range(nv) if abs(int(coef[k, i, j])) >= 3]
+        ii, jj = np.array([p[0] for p in idx]), np.array([p[1] for p in idx])
+        mu = S[k, ii, jj] * lsb[ii, jj] * 2.0 ** fT                 # first-order error per unit [LSB]
+        mu = np.maximum(mu, 1e-6 * mu.max())
+        cands = [(coef[k].copy(), np.abs(r0).sum())]
+        for om in DC_WEIGHTS:
+            c, phi, r = coef[k].astype(np.int64).copy(), phi0, r0
+            for _ in range(2):
+                A = phi[ii, None] * lsb[ii, jj, None] * Z[jj] * wmax[None, :]     # (P, d) LSB per unit
+                rho = c[ii, jj] - cf[ii, jj]
+                Bred, Uu = _lll(np.hstack([np.diag(mu), om * A]))
+                step = _babai(Bred, Uu, -np.concatenate([mu * rho, om * r]))
+                c = c.copy()
+                c[ii, jj] += step
+                if not admissible(c):
+                    break
+                phi, r = mismatch(c.astype(float))
+                cands.append((c.copy(), np.abs(r).sum()))
+                if np.abs(r).sum() <= 0.05 * DC_TARGET_LSB:
+                    break
+        good = [c for c, v in cands if v <= DC_TARGET_LSB]
+        if not good:
+            out[k] = min(cands, key=lambda t: t[1])[0]
+            continue
+        best = None
+        for c in good:
+            F_hat, G_hat, _ = _dyadic_tables(c[None], shift[k:k + 1], fv, f_x, ws, delta)
+            qk = SimpleNamespace(n_modes=1, n_states=n, F=F[k:k + 1], G=G[k:k + 1], F_hat=F_hat,
+                                 G_hat=G_hat, f_x=np.asarray(f_x), f_T=fT)
+            b = errbound.mode_l1(errbound.error_system(qk, lo, hi, float(lo[m]), float(hi[m])), 0, row,
+                                 rel_tol=1e-3)
+            v = float("inf") if b is None else float(b[0])
+            if best is None or v < best[0]:
+                best = (v, c)
+        out[k] = best[1]
+    return out

@@ -345,6 +345,11 @@ class FixedPoint(_Strict):
     # states, ellipsoids above: the polytope's cost grows steeply with the
     # dimension). One-mode observers use the exact l1 bound either way.
     state_bound: Literal["ellipsoid", "polytope", "auto"] = "ellipsoid"
+    # How the coefficients are rounded: "nearest" each on its own, or "dc"
+    # (quantize.dc_preserving): the integers chosen so the DC gain from
+    # (u, y, ambient) to the estimate equals the float design's within
+    # 1 LSB of the estimate in every mode, at no cost in the step.
+    rounding: Literal["nearest", "dc"] = "nearest"
 
 
 class COpts(_Strict):

@@ -55,6 +55,8 @@ def recommended_toml(spec_text: str, spec_name: str, config: dict) -> str:
     fp = spec.fixed_point.model_dump()
     fp.update(realization=config["realization"], coef_bits=int(config["coef_bits"]),
               state_bits=int(config["state_bits"]))
+    # the default rounding is not written: the pick's file stays as before
+    written = {k: v for k, v in fp.items() if not (k == "rounding" and v == "nearest")}
     keep, skip = [], False
     for line in spec_text.splitlines():
         t = line.strip()
@@ -69,7 +71,7 @@ def recommended_toml(spec_text: str, spec_name: str, config: dict) -> str:
     text = "\n".join(keep + [
         "", f"# pydesign sweep pick: speed {config['speed']:g} (region scaled), {config['realization']}, "
         f"{config['coef_bits']}-bit coefficients, {config['state_bits']}-bit states{adc}",
-        *_toml_table("region", region), "", *_toml_table("fixed_point", fp)]) + "\n"
+        *_toml_table("region", region), "", *_toml_table("fixed_point", written)]) + "\n"
     got = _spec.parse(text, "recommended.toml")
     if got.region.model_dump() != region or got.fixed_point.model_dump() != fp:
         raise DesignError(f"{spec_name}: could not write the recommended design file "
