@@ -378,3 +378,23 @@ def test_dc_rounding_matches_float_dc_gain_at_no_step_cost(tmp_path):
     assert worst <= min(c.estimate_error_bound, 0.03), worst
     out = pydesign.write(r, tmp_path / "dc")
     assert pydesign.check(out, n_random=500).verdict.startswith("PASS")
+
+
+def test_lattice_reduction_is_unimodular_and_nearest_plane_is_close():
+    """``quantize._lll`` returns ``B_red = U B`` with ``U`` unimodular (the
+    same lattice) and a reduced first vector; ``_babai`` finds the exact
+    lattice point of a target that is one, and a point within the
+    nearest-plane radius of a perturbed target."""
+    from pydesign.core import quantize
+
+    rng = np.random.default_rng(3)
+    B = np.hstack([np.eye(8), 1e3 * rng.standard_normal((8, 2))])
+    Bred, U = quantize._lll(B)
+    assert np.allclose(U @ B, Bred) and abs(round(np.linalg.det(U.astype(float)))) == 1
+    assert np.linalg.norm(Bred[0]) < np.linalg.norm(B, axis=1).min()
+    x = rng.integers(-5, 6, 8)
+    assert np.array_equal(quantize._babai(Bred, U, x @ B), x)
+    t = x @ B + 0.2 * rng.standard_normal(10)
+    got = quantize._babai(Bred, U, t)
+    R = np.abs(np.diag(np.linalg.qr(Bred.T)[1]))
+    assert np.linalg.norm(got @ B - t) <= 0.5 * np.sqrt(np.sum(R ** 2)) + 1e-9

@@ -1378,12 +1378,18 @@ def dc_preserving(coef, shift, fv, f_x, W, F, G, lo, hi, fT: int, ws: int, wc: i
     ``phi' = e_est' (I - F_hat)^-1``, the DC mismatch of the estimate is
     exactly ``phi' (W_hat - W) Z`` (d,): a change of one integer
     coefficient ``c_ij`` moves it by ``phi_i 2^e_ij Z_j`` (to first order;
-    ``phi`` is re-evaluated). Per mode, the integer change ``delta`` that
-    keeps both ``omega * |mismatch| (LSB)`` and the first-order dynamic
-    error ``sum mu_ij |c_ij + delta_ij - c_float_ij|`` (``mu``: the format
-    search's :func:`sensitivity` per unit) small is a closest-vector problem
-    in a lattice of dimension ~n nv: LLL + nearest plane (Babai), two
-    passes, for each weight of ``DC_WEIGHTS``. Of the candidates within
+    ``phi`` is re-evaluated). Per mode, the integer change ``delta`` (of
+    the coefficients with ``|c| >= 3``) that minimises
+    ``omega^2 |mismatch|^2 (LSB) + sum (mu_ij (c_ij + delta_ij - c_float_ij))^2``
+    (``mu``: the first-order worst-case effect of one unit on the estimate,
+    the format search's :func:`sensitivity`) is a closest-vector problem in
+    a lattice of dimension ~n nv: LLL + nearest plane (Babai), two passes,
+    for each weight ``omega`` of ``DC_WEIGHTS`` (a coefficient the answer
+    would change in sign is held and the problem solved again). Bringing
+    ``d`` mismatches from ~10^3 LSB to below 1 needs ~10^(3 d) candidate
+    points, i.e. perturbations ~2x the rounding's in a ~26-dimensional
+    lattice: the dynamic error roughly doubles (README, issue 12). Of the
+    candidates within
     ``DC_TARGET_LSB``, the one with the smallest exact held-mode error bound
     (``errbound.mode_l1``) is kept; when none is, the one with the smallest
     mismatch (the nearest tables included)."""
@@ -1438,12 +1444,19 @@ def dc_preserving(coef, shift, fv, f_x, W, F, G, lo, hi, fT: int, ws: int, wc: i
         for om in DC_WEIGHTS:
             c, phi, r = coef[k].astype(np.int64).copy(), phi0, r0
             for _ in range(2):
-                A = phi[ii, None] * lsb[ii, jj, None] * Z[jj] * wmax[None, :]     # (P, d) LSB per unit
-                rho = c[ii, jj] - cf[ii, jj]
-                Bred, Uu = _lll(np.hstack([np.diag(mu), om * A]))
-                step = _babai(Bred, Uu, -np.concatenate([mu * rho, om * r]))
+                free = np.ones(len(ii), dtype=bool)
+                for _ in range(4):       # a coefficient that would change sign stays where it is
+                    fi, fj = ii[free], jj[free]
+                    A = phi[fi, None] * lsb[fi, fj, None] * Z[fj] * wmax[None, :]     # (P, d) LSB per unit
+                    rho = c[fi, fj] - cf[fi, fj]
+                    Bred, Uu = _lll(np.hstack([np.diag(mu[free]), om * A]))
+                    step = _babai(Bred, Uu, -np.concatenate([mu[free] * rho, om * r]))
+                    flip = np.sign(c[fi, fj] + step) != np.sign(coef[k, fi, fj])
+                    if not flip.any():
+                        break
+                    free[np.flatnonzero(free)[flip]] = False
                 c = c.copy()
-                c[ii, jj] += step
+                c[fi, fj] += step
                 if not admissible(c):
                     break
                 phi, r = mismatch(c.astype(float))
