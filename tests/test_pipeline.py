@@ -353,9 +353,12 @@ def test_dc_rounding_matches_float_dc_gain_at_no_step_cost(tmp_path):
     from pydesign.core import quantize
     from pydesign.studies import sweep
 
-    near = pipeline.build(FUSER, coef_bits=16, realization="delta")
+    from pydesign.core import spec as _spec
+
     r = pipeline.build(FUSER, coef_bits=16, realization="delta", rounding="dc")
-    q, q0, c = r.quantized, near.quantized, r.certificate
+    fp = _spec.load(FUSER)[0].fixed_point.model_copy(update=dict(coef_bits=16, realization="delta"))
+    q0 = quantize.quantize(r.sampled, r.design, fp)         # the same formats, rounded to nearest
+    q, c = r.quantized, r.certificate
     lo, hi = quantize.input_box(r.model)
     assert q.rounding == "dc" and q0.rounding == "nearest"
     assert np.all(quantize.dc_error_lsb(q0, lo, hi) > 100)
