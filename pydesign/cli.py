@@ -80,6 +80,8 @@ def _fp_overrides(args) -> dict:
         out["state_bits"] = args.state_bits
     if getattr(args, "realization", None):
         out["realization"] = args.realization
+    if getattr(args, "rounding", None):
+        out["rounding"] = args.rounding
     return out
 
 
@@ -274,6 +276,9 @@ def make_parser() -> argparse.ArgumentParser:
                    help="state word length [bits] (overrides [fixed_point] state_bits)")
     g.add_argument("--realization", choices=("shift", "delta"),
                    help="override [fixed_point] realization (the design hash covers it)")
+    g.add_argument("--rounding", choices=("nearest", "dc"),
+                   help="override [fixed_point] rounding: dc = integer coefficients that keep the float "
+                        "design's DC gain to the estimate within 1 LSB in every mode (same step code)")
     g.add_argument("--backend", choices=("fixed", "float32"), default="fixed",
                    help="fixed: integer C99 (certified); float32: float C99 for MCUs with an FPU")
     g.set_defaults(fn=cmd_generate)

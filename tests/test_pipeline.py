@@ -1,5 +1,6 @@
 """End-to-end properties of the pipeline: unbiasedness, fixed-vs-float
 bound, exact certificate (passing and failing), continuous vs discrete."""
+import json
 from pathlib import Path
 
 import numpy as np
@@ -381,6 +382,8 @@ def test_dc_rounding_matches_float_dc_gain_at_no_step_cost(tmp_path):
     assert worst <= min(c.estimate_error_bound, 0.03), worst
     out = pydesign.write(r, tmp_path / "dc")
     assert pydesign.check(out, n_random=500).verdict.startswith("PASS")
+    assert "DC-preserving coefficients" in (out / "fuser_obs.h").read_text()
+    assert json.loads((out / "design.json").read_text())["quantized"]["rounding"] == "dc"
 
 
 def test_lattice_reduction_is_unimodular_and_nearest_plane_is_close():

@@ -384,6 +384,8 @@ def header_facts(result) -> dict:
     bounds -- per state ``|x_j|`` in the state's own format Q(f_x[j])
     (rounded up; fits int32 by construction) and the fixed-vs-float
     estimate bound in Q(f_T) (rounded up), both also in degC."""
+    from ..core.quantize import dc_error_lsb, input_box
+
     q, cert, mdl = result.quantized, result.certificate, result.model
     ts_us = Fraction(mdl.Ts).limit_denominator(10 ** 9) * 10 ** 6
     h = result.spec_hash if re.fullmatch(r"[0-9a-fA-F]{8,64}", result.spec_hash or "") else "0" * 8
@@ -402,6 +404,9 @@ def header_facts(result) -> dict:
         "est_bound_method": cert.estimate_error_method,
         "mode_error": ", ".join(_g(x) for x in cert.mode_error) or "-",
         "adversarial": _g(adv) if math.isfinite(adv) else "not run",
+        # only with fixed_point.rounding = "dc" (the header line is absent otherwise)
+        "dc_lsb": (", ".join(_g(x) for x in dc_error_lsb(q, *input_box(mdl)))
+                   if getattr(q, "rounding", "nearest") == "dc" else None),
     }
 
 
