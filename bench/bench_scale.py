@@ -39,21 +39,24 @@ from bench_solvers import rc_chain, plant_region
 from pydesign.core.design import design
 from pydesign.core.discretize import discretize
 from pydesign.errors import DesignError
-n, M, obj = {n}, {M}, {obj!r}
-mdl = rc_chain(0, N=n - 1, M=M)
+n, M, obj, seed = {n}, {M}, {obj!r}, {seed}
+mdl = rc_chain(seed, N=n - 1, M=M)
 reg = plant_region(mdl)
 sd = discretize(mdl)
 design(discretize(rc_chain(1, N=2, M=1)), plant_region(rc_chain(1, N=2, M=1)))  # imports
 kw = dict(process_noise=[0.01] * n, sensor_noise=0.1) if obj == "h2" else {{}}
 t0 = time.perf_counter(); c0 = time.process_time()
-out = dict(n=n, M=M, objective=obj)
+out = dict(n=n, M=M, objective=obj, seed=seed)
 try:
     d = design(sd, reg, objective=obj, **kw)
-    fb = [w for w in d.warnings if "used the feasibility solution" in w or "not the" in w
-          or "not accuracy" in w]
+    fb = [w for w in d.warnings if "used the feasibility solution" in w]
+    capped = [w for w in d.warnings if "[not optimal]" in w]
     out.update(wall=time.perf_counter() - t0, solver_s=d.solver["solve_time_s"],
                verified=bool(d.passed), rho=d.rho,
-               status=("FALLBACK: " if fb else "") + d.solver["status"][:200])
+               status=("FALLBACK: " if fb else "CAPPED: " if capped else "")
+               + d.solver["status"][:200])
+    if obj == "h2" and d.accuracy is not None:
+        out["status"] += f"; achieved H2 cost {{float(d.accuracy.cost.sum()):.3g}}"
 except DesignError as e:
     out.update(wall=time.perf_counter() - t0, solver_s=float("nan"), verified=False,
                status=str(e)[:90])
@@ -63,20 +66,21 @@ print("RESULT" + json.dumps(out))
 """
 
 
-def run_case(n, M, obj, timeout):
-    code = CHILD.format(here=HERE, root=ROOT, n=n, M=M, obj=obj)
+def run_case(n, M, obj, timeout, seed=0):
+    code = CHILD.format(here=HERE, root=ROOT, n=n, M=M, obj=obj, seed=seed)
     t0 = time.perf_counter()
     try:
         p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                            timeout=timeout)
     except subprocess.TimeoutExpired:
-        return dict(n=n, M=M, objective=obj, wall=time.perf_counter() - t0,
+        return dict(n=n, M=M, objective=obj, seed=seed, wall=time.perf_counter() - t0,
                     solver_s=float("nan"), verified=False, status=f"timeout {timeout} s",
                     rss_gb=float("nan"))
     for line in p.stdout.splitlines():
         if line.startswith("RESULT"):
             return json.loads(line[6:])
-    return dict(n=n, M=M, objective=obj, wall=time.perf_counter() - t0, solver_s=float("nan"),
+    return dict(n=n, M=M, objective=obj, seed=seed, wall=time.perf_counter() - t0,
+                solver_s=float("nan"),
                 verified=False, status=(p.stderr.strip().splitlines() or ["?"])[-1][:90],
                 rss_gb=float("nan"))
 
@@ -153,19 +157,20 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cases", default="10x8,20x8,40x8", help="n x M list")
     ap.add_argument("--objectives", default="feasibility,min_gain,h2")
+    ap.add_argument("--seeds", default="0", help="rc_chain seeds, e.g. 0,1,2,3")
     ap.add_argument("--generate", action="store_true", help="also the whole generate")
     ap.add_argument("--timeout", type=float, default=600.0)
     a = ap.parse_args(argv)
     print("load:", subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip())
-    hdr = (f"{'n':>3} {'M':>3} {'objective':<12} {'wall[s]':>8} {'cpu[s]':>7} {'solver[s]':>9} "
+    hdr = (f"{'n':>3} {'M':>3} {'seed':>4} {'objective':<12} {'wall[s]':>8} {'cpu[s]':>7} {'solver[s]':>9} "
            f"{'RSS[GB]':>8} verified  status")
     print(hdr)
     print("-" * len(hdr))
     for case in a.cases.split(","):
         n, M = (int(v) for v in case.split("x"))
-        for obj in a.objectives.split(","):
-            r = run_case(n, M, obj, a.timeout)
-            print(f"{r['n']:>3} {r['M']:>3} {r['objective']:<12} {r['wall']:8.2f} "
+        for seed, obj in [(int(sd), o) for sd in a.seeds.split(",") for o in a.objectives.split(",")]:
+            r = run_case(n, M, obj, a.timeout, seed)
+            print(f"{r['n']:>3} {r['M']:>3} {seed:>4} {r['objective']:<12} {r['wall']:8.2f} "
                   f"{r.get('cpu', float('nan')):7.2f} "
                   f"{r['solver_s']:9.2f} {r['rss_gb']:8.2f} {'yes' if r['verified'] else 'NO ':<9} "
                   f"{r['status']}", flush=True)

@@ -820,3 +820,26 @@ def test_structured_h2_matches_clarabel():
     _assert_discrete_ok(sd10, d, reg)
     assert d.solver["name"] == "structured" and "h2 (primal-dual)" in d.solver["status"]
     assert np.all(d.accuracy.cost <= d.accuracy.bound * (1 + 1e-6))
+
+
+def test_structured_h2_common_p(monkeypatch):
+    """From ``H2_COMMON_P_STATES`` states on (here lowered to 6) "h2" is
+    solved in the scaled coordinates with ``R_k = 0``: a valid but more
+    conservative bound than the slack formulation's (never below it), the
+    achieved cost below the bound, the gains verified."""
+    dm = _design_mod
+    sd, zr, wreg, drifts = _structured_case(2, 5, 2)
+    n, Ts = sd.model.n_states, sd.model.Ts
+    h2 = {"Ts": Ts, "W": 0.01 * np.eye(n), "V": 1.0, "aggregate": "sum"}
+    slack = dm.solve_region_structured(drifts, sd.model.C, wreg, 1e-6, "h2", h2=h2)
+    monkeypatch.setattr(dm, "H2_COMMON_P_STATES", n)
+    st = dm.solve_region_structured(drifts, sd.model.C, wreg, 1e-6, "h2", h2=h2)
+    assert st.ok and "h2 (primal-dual)" in st.status, st.status
+    assert dm.verify_discrete(sd, zr, st.P, st.L * Ts).passed
+    b_st, b_sl = float(np.sum(st.bound)), float(np.sum(slack.bound))
+    assert b_st >= b_sl / (1 + BACKOFF_H2) * 0.995, (b_st, b_sl)
+    acc = dm.accuracy(sd, st.L * Ts, h2["W"], 1.0, st.bound)
+    assert np.all(acc.cost <= acc.bound * (1 + 1e-6))
+    # and it optimises: the achieved cost well below the feasibility gains'
+    fz = dm.solve_region_structured(drifts, sd.model.C, wreg, 1e-6, "feasibility")
+    assert dm.accuracy(sd, fz.L * Ts, h2["W"], 1.0).cost.sum() > 1.1 * acc.cost.sum()

@@ -1102,6 +1102,23 @@ def accuracy(sampled: SampledModel, L: np.ndarray, W: np.ndarray, V: float,
                     est_var=np.array(ev), bound=b, aggregate=aggregate)
 
 
+_BLAS = []
+
+
+def _one_blas_thread():
+    """A context with single-threaded BLAS (threadpoolctl; the controller is
+    built once per process: ~ms). The design's matrices are tiny (4 x 4 to
+    80 x 80): on this shared 2-core machine threaded OpenBLAS made one 8 x 8
+    ``solve_triangular`` take 8 ms instead of 0.05 ms (the fuser's five
+    ``solve_discrete_are`` in ``accuracy``: 80 ms instead of 7 ms CPU).
+    Single-threaded kernels give the same bits for these sizes."""
+    if not _BLAS:
+        from threadpoolctl import ThreadpoolController
+
+        _BLAS.append(ThreadpoolController())
+    return _BLAS[0].limit(limits=1, user_api="blas")
+
+
 def design(sampled: SampledModel, region: Region, method: str = "discrete",
            objective: str = "min_gain", margin: float = 1e-6, solver: str = "CLARABEL",
            solver_opts: dict | None = None, process_noise=None, sensor_noise=None,
@@ -1140,6 +1157,13 @@ def design(sampled: SampledModel, region: Region, method: str = "discrete",
     DesignError (one line): bad arguments, an unobservable mode, an
     infeasible region (naming the modes) or a solution that fails
     verification."""
+    with _one_blas_thread():
+        return _design(sampled, region, method, objective, margin, solver, solver_opts,
+                       process_noise, sensor_noise, h2_aggregate)
+
+
+def _design(sampled, region, method, objective, margin, solver, solver_opts, process_noise,
+            sensor_noise, h2_aggregate) -> Design:
     if method not in METHODS:
         raise DesignError(f"design.method must be one of {METHODS}, got {method!r}")
     if objective not in OBJECTIVES:
@@ -1243,6 +1267,20 @@ def design(sampled: SampledModel, region: Region, method: str = "discrete",
 
 #: scale the state coordinates before the structured solve
 SCALE_STATES = True
+#: from this many states on, "h2" is solved in the scaled coordinates with
+#: the common-P bound (``R_k = 0`` in the slack formulation: ``F_k' P F_k -
+#: P <= -Ts Q``, cost ``trace(W P)/Ts + z_k``): the slack matrices ``R_k``
+#: are M n(n+1)/2 more unknowns (n = 40, M = 8: 6,560; a Schur matrix of
+#: ~7,700 and ~8 s per iteration), and the unscaled phase I fails there
+#: (the chain's common P has a condition number ~1e15)
+H2_COMMON_P_STATES = 30
+#: iteration cap of the common-P h2 phase: its bound is dominated by the
+#: P the region needs on the weakly observable states (rc chain n = 40, M = 8:
+#: ~9e14 per mode against an achieved cost of ~1.5e10), so it drifts for
+#: 80+ iterations while the achieved cost settles early (summed over the 8
+#: modes: feasibility gains 2.4e12; after 5 / 15 / 30 / 82 iterations 1.9e12
+#: / 6.7e11 / 1.9e11 / 1.2e11; 26 s CPU at 30 against 43 s at 82)
+MAX_ITER_H2_COMMON = 30
 #: smallest state scale (relative to the largest) as a multiple of the
 #: rounding floor ``sqrt(n eps)`` of the Gramian (see ``_obs_scaling``):
 #: 10, i.e. Gramian diagonals below 100 n eps max(W) (two digits above the
@@ -1383,12 +1421,15 @@ def _gain_lmi(sdp, n: int, k: int):
                    name=f"gain{k}")
 
 
-def _h2_lmis(sdp, D: np.ndarray, C: np.ndarray, Ts: float, V: float, Q: np.ndarray, k: int):
+def _h2_lmis(sdp, D: np.ndarray, C: np.ndarray, Ts: float, V: float, Q: np.ndarray, k: int,
+             slack: bool = True):
     """The two H2 LMIs of mode ``k`` (module docstring; ``_h2_constraints``
     is the same for cvxpy) in the structured form, with the error weight
-    ``Q`` (n,) diagonal (``I`` in the original coordinates):
+    ``Q`` (n, n) (``I`` in the original coordinates):
     ``[[-(Q + X + X'), (X + R_k)'], [X + R_k, P/Ts - R_k]] >= 0``, ``X = P D - Y_k C``,
-    and ``[[z_k, sqrt(V) Y_k'], [sqrt(V) Y_k, P/Ts - R_k]] >= 0``."""
+    and ``[[z_k, sqrt(V) Y_k'], [sqrt(V) Y_k, P/Ts - R_k]] >= 0``. ``slack``
+    False: ``R_k = 0`` (no group ``R{k}``; the common-P bound, its first
+    LMI is ``F_k' P F_k - P <= -Ts Q`` by a Schur complement)."""
     n = D.shape[0]
     I = np.eye(n)
     J1 = np.vstack([I, np.zeros((n, n))])
@@ -1402,14 +1443,16 @@ def _h2_lmis(sdp, D: np.ndarray, C: np.ndarray, Ts: float, V: float, Q: np.ndarr
     cv = J1 @ C.reshape(-1)
     U = (J1 - J2).T[:, :, None]                                   # (n, 2n, 1)
     Vv = np.broadcast_to(cv[None, :, None], (n, 2 * n, 1)).copy()
-    h1 = sdp.Lmi(2 * n, C0, sym={"P": tP, f"R{k}": tR}, vec={f"Y{k}": (U, Vv)}, name=f"h2a{k}")
+    h1 = sdp.Lmi(2 * n, C0, sym={"P": tP, f"R{k}": tR} if slack else {"P": tP},
+                 vec={f"Y{k}": (U, Vv)}, name=f"h2a{k}")
     Np = n + 1
     J = np.zeros((Np, n)); J[1:] = I
     e0 = np.zeros(Np); e0[0] = 1.0
     U2 = np.zeros((n, Np, 1)); V2 = np.zeros((n, Np, 1))
     U2[:, 0, 0] = np.sqrt(V)
     V2[np.arange(n), 1 + np.arange(n), 0] = 1.0
-    h2 = sdp.Lmi(Np, np.zeros((Np, Np)), sym={"P": [(J, J / Ts)], f"R{k}": [(J, -J)]},
+    h2 = sdp.Lmi(Np, np.zeros((Np, Np)),
+                 sym={"P": [(J, J / Ts)], f"R{k}": [(J, -J)]} if slack else {"P": [(J, J / Ts)]},
                  vec={f"Y{k}": (U2, V2), f"z{k}": (e0[None, :, None] / np.sqrt(2.0),
                                                   e0[None, :, None] / np.sqrt(2.0))},
                  name=f"h2b{k}")
@@ -1473,7 +1516,8 @@ def solve_region_structured(drifts: np.ndarray, C: np.ndarray, region: Region,
     # coordinates (the H2 LMIs imply it), i.e. graded like S^-2 in the
     # scaled ones, and the phase-I point scaled up to that was 1e5 x the
     # optimal bound away (n = 20: stuck at 7e7, the optimum is 908)
-    Sd = _obs_scaling(drifts, C) if SCALE_STATES and objective != "h2" else np.ones(n)
+    scaled = objective != "h2" or n >= H2_COMMON_P_STATES
+    Sd = _obs_scaling(drifts, C) if SCALE_STATES and scaled else np.ones(n)
     drifts = drifts * Sd[None, :, None] / Sd[None, None, :]
     C = C / Sd[None, :]
     blocks = region.blocks()
@@ -1613,23 +1657,26 @@ def _structured_optimise(sdp, objective, drifts, C, blocks, margin, Sd, P1, Y1, 
         Wz = _sym(T @ np.asarray(h2["W"], float) @ T.T)
         Ti = np.linalg.inv(T)
         Q = _sym(Ti.T @ Ti)                               # e'e = z' Q z
-        for k in range(M):
-            pr.sym_group(f"R{k}", n)
+        slack = n < H2_COMMON_P_STATES
+        qR = q if slack else 0
+        if slack:
+            for k in range(M):
+                pr.sym_group(f"R{k}", n)
         for k in range(M):
             pr.vec_group(f"z{k}", 1)
         for k in range(M):
-            for lm in _h2_lmis(sdp, dr[k], Cz, Ts, V, Q, k):
+            for lm in _h2_lmis(sdp, dr[k], Cz, Ts, V, Q, k, slack):
                 pr.add(lm)
         zs = [2.0 * V * Ts * float(Y2[k] @ np.linalg.solve(P2, Y2[k])) + 1e-9 for k in range(M)]
-        x = np.concatenate([x, np.zeros(M * q), zs])
+        x = np.concatenate([x, np.zeros(M * qR), zs])
         wq = _trace_form(Wz)
         offR = q + M * n
-        offz = offR + M * q
+        offz = offR + M * qR
         costs = []
         for k in range(M):
             a = np.zeros(pr.nx)
             a[:q] = wq / Ts
-            a[offR + k * q:offR + (k + 1) * q] = wq
+            a[offR + k * qR:offR + (k + 1) * qR] = wq[:qR]
             a[offz + k] = 1.0
             costs.append(a)
         if h2.get("aggregate", "sum") == "max":
@@ -1644,8 +1691,10 @@ def _structured_optimise(sdp, objective, drifts, C, blocks, margin, Sd, P1, Y1, 
             c = sum(costs)
         back = BACKOFF_H2
     # HKM direction with Mehrotra's corrector; the start dual is S^-1 / tau0
+    capped = objective == "h2" and n >= H2_COMMON_P_STATES
     r = pr.solve_pd(c, x, tau0=pr.nu() / max(abs(float(c @ x)), 1e-300),
-                    gap_tol=lambda v: 0.5 * back * abs(v), max_iter=MAX_ITER_II,
+                    gap_tol=lambda v: 0.5 * back * abs(v),
+                    max_iter=MAX_ITER_H2_COMMON if capped else MAX_ITER_II,
                     time_limit=time_limit, true_gap=True, corrector=True,
                     stall_rel=STALL_REL)
     if r.x is None:

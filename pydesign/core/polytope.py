@@ -127,8 +127,12 @@ def worst_cases(F, G, lo, hi, y_lo, y_hi, C_end: np.ndarray, N: int, iters: int 
         new = np.empty_like(sig)
         # everything that depends on the costates only, for all steps at once:
         # F_k' c_{t+1}, the best corner's input term and its value
-        FTc = C[1:, None] @ F[None]                                  # (N, M, K, n)
-        gc = C[1:, None] @ G[None]                                   # (N, M, K, d)
+        # one GEMM each over all steps, modes and directions (the stacked
+        # 4 x 4 matmuls cost ~3x more)
+        Cf = C[1:].reshape(N * K, n)
+        d = G.shape[2]
+        FTc = (Cf @ F.transpose(1, 0, 2).reshape(n, M * n)).reshape(N, K, M, n).transpose(0, 2, 1, 3)
+        gc = (Cf @ G.transpose(1, 0, 2).reshape(n, M * d)).reshape(N, K, M, d).transpose(0, 2, 1, 3)
         S = _support(gc, wc, half)                                   # (N, M, K)
         Gw = (wc + np.where(gc > 0, half, -half)) @ GT[None]          # (N, M, K, n)
         for t in range(N):
@@ -289,6 +293,32 @@ def _certificates(C, h, hull: _Hull, D, f0):
     """:func:`_walk`, with an LP for the rows it leaves without a
     certificate. Returns ``(cols, lam, f)``; ArithmeticError if an LP fails."""
     cols, lam, f, ok = _walk(C, hull, D, f0)
+    bad = np.nonzero(~ok)[0]
+    if len(bad):
+        # again from the maximising vertex itself (brute force over the
+        # vertices): a walk that cycled on a degenerate vertex or met a
+        # singular one usually needs no pivot from there; an LP only for
+        # what is still left (~10 ms each at ~1,700 rows)
+        c2, l2, f2, ok2 = _walk(C, hull, D[bad], hull.start(D[bad]))
+        cols[bad[ok2]], lam[bad[ok2]], f[bad[ok2]] = c2[ok2], l2[ok2], f2[ok2]
+        ok[bad[ok2]] = True
+    bad = np.nonzero(~ok)[0]
+    if len(bad):
+        # a degenerate maximiser (more than n rows through it) is one vertex
+        # of several triangulated simplices: the one whose multipliers are
+        # >= 0 proves it
+        u = D[bad] @ hull.V.T                                     # (B, F)
+        umax = u.max(axis=1, keepdims=True)
+        near = u >= umax - 1e-9 * np.maximum(np.abs(umax), 1e-300)
+        for r, j in enumerate(bad):
+            cand = np.nonzero(near[r])[0]
+            if len(cand) < 2:
+                continue
+            c3, l3, f3, ok3 = _walk(C, hull, np.repeat(D[j][None], len(cand), axis=0), cand,
+                                    max_pivots=1)
+            if ok3.any():
+                t = int(np.argmax(ok3))
+                cols[j], lam[j], f[j], ok[j] = c3[t], l3[t], f3[t], True
     for j in np.nonzero(~ok)[0]:
         got = _lp_certificate(C, h, D[j], C.shape[1])
         if got is None:
@@ -563,7 +593,18 @@ def polytope_bound(F, G, lo, hi, y_lo: float, y_hi: float, X_prior: np.ndarray,
     1,714 steps, 3,346 rows: a tighter bound than 1e-4 at 3/4 of the cost;
     1e-2 is too coarse a template); progress : a text stream for one line
     per stage when it takes more than a second (None: silent).
-    Deterministic (seeded)."""
+    Deterministic (seeded). Single-threaded BLAS (threadpoolctl): the
+    products are of 4-6 columns; threaded OpenBLAS only spins on the
+    shared cores."""
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _polytope_bound(F, G, lo, hi, y_lo, y_hi, X_prior, n_random, every, max_iter,
+                               expansions, seed, witnesses, decay, progress)
+
+
+def _polytope_bound(F, G, lo, hi, y_lo, y_hi, X_prior, n_random, every, max_iter, expansions,
+                    seed, witnesses, decay, progress):
     from scipy.spatial import ConvexHull
 
     n = F.shape[1]

@@ -463,11 +463,16 @@ def z_image(region_s: Region, Ts: float, n_boundary: int = 256) -> Region:
 
     pts = reg.boundary_points(n_boundary)
     bmax = float(np.max(np.abs(np.exp(pts * Ts).imag)))
-    th = 2 * np.pi * np.arange(n_boundary) / n_boundary
+    # the upper half of the samples only: L, M are real, so f(conj z) is
+    # conj f(z) and the primitives' closed forms give value(conj z) ==
+    # value(z) bit for bit; the lower samples are the conjugates of the
+    # upper ones up to the rounding of cos/sin (an ellipse centred on the
+    # real axis), and the dense check below covers the whole curve
+    th = 2 * np.pi * np.arange(n_boundary // 2 + 1) / n_boundary
     cth, sth = np.cos(th), np.sin(th)
     tol = 1e-9
 
-    first = np.zeros(n_boundary, dtype=bool)
+    first = np.zeros(th.size, dtype=bool)
     first[::16] = True
 
     def outside(q, a, b, cols) -> np.ndarray:
