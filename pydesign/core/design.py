@@ -729,13 +729,21 @@ def _h2_constraints(prob, drifts, C, Pb, Yb, q, r, off, h2):
     sv = np.sqrt(V)
     iP = np.arange(q)
     Z = np.zeros((n, n))
+
+    def blk(a, b, c, d):
+        """``np.block([[a, b], [c, d]]).ravel()`` by slices (the same
+        numbers; np.block's checks were ~5 ms of the fuser's design)."""
+        r0, c0 = a.shape
+        out = np.empty((r0 + c.shape[0], c0 + b.shape[1]))
+        out[:r0, :c0], out[:r0, c0:], out[r0:, :c0], out[r0:, c0:] = a, b, c, d
+        return out.ravel()
+
+    z11, z1n, zn1 = np.zeros((1, 1)), np.zeros((1, n)), np.zeros((n, 1))
     # columns shared by every mode: R_k part of the 2n block and the noise block
-    HR = [np.block([[Z, B], [B, -B]]).ravel() for B in Pb]
-    NP = [np.block([[np.zeros((1, 1)), np.zeros((1, n))], [np.zeros((n, 1)), B / Ts]]).ravel()
-          for B in Pb]
-    NY = [np.block([[np.zeros((1, 1)), sv * E.T], [sv * E, Z]]).ravel() for E in Yb]
-    NR = [np.block([[np.zeros((1, 1)), np.zeros((1, n))], [np.zeros((n, 1)), -B]]).ravel()
-          for B in Pb]
+    HR = [blk(Z, B, B, -B) for B in Pb]
+    NP = [blk(z11, z1n, zn1, B / Ts) for B in Pb]
+    NY = [blk(z11, sv * E.T, sv * E, Z) for E in Yb]
+    NR = [blk(z11, z1n, zn1, -B) for B in Pb]
     Nz = np.zeros((n + 1, n + 1)); Nz[0, 0] = 1.0
     Hconst = np.block([[-np.eye(n), Z], [Z, Z]])
     wP = np.array([np.trace(W @ B) for B in Pb])
@@ -745,11 +753,11 @@ def _h2_constraints(prob, drifts, C, Pb, Yb, q, r, off, h2):
         HP = []
         for B in Pb:
             X = B @ D
-            HP.append(np.block([[-(X + X.T), X.T], [X, B / Ts]]).ravel())
+            HP.append(blk(-(X + X.T), X.T, X, B / Ts))
         HY = []
         for E in Yb:
             X = -(E @ C)
-            HY.append(np.block([[-(X + X.T), X.T], [X, Z]]).ravel())
+            HY.append(blk(-(X + X.T), X.T, X, Z))
         iY = np.arange(q + k * r, q + (k + 1) * r)
         iR = np.arange(off + k * q, off + (k + 1) * q)
         iz = off + M * q + k

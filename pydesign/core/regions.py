@@ -477,9 +477,14 @@ def z_image(region_s: Region, Ts: float, n_boundary: int = 256) -> Region:
 
     def outside(q, a, b, cols) -> np.ndarray:
         """(K, len(cols)) bool: samples ``cols`` of each ellipse not inside."""
-        z = q[:, None] + a[:, None] * cth[cols] + 1j * b[:, None] * sth[cols]
+        x = q[:, None] + a[:, None] * cth[cols]
+        y = b[:, None] * sth[cols]
+        # log z in real arithmetic (~4x faster than the complex log; the
+        # same angle, the modulus' log within an ulp: it only decides
+        # inside / outside against the margin tol)
         with np.errstate(all="ignore"):
-            return ~(reg.value(np.log(z) / Ts) < -tol)
+            lz = 0.5 * np.log(x * x + y * y) + 1j * np.arctan2(y, x)
+            return ~(reg.value(lz / Ts) < -tol)
 
     def fits(q, a, b) -> np.ndarray:
         """(K,) bool: ellipses ``(q_i, a_i, b_i)`` whose samples map inside
