@@ -463,18 +463,28 @@ def z_image(region_s: Region, Ts: float, n_boundary: int = 256) -> Region:
 
     pts = reg.boundary_points(n_boundary)
     bmax = float(np.max(np.abs(np.exp(pts * Ts).imag)))
-    th = 2 * np.pi * np.arange(n_boundary) / n_boundary
+    # the upper half of the samples only: L, M are real, so f(conj z) is
+    # conj f(z) and the primitives' closed forms give value(conj z) ==
+    # value(z) bit for bit; the lower samples are the conjugates of the
+    # upper ones up to the rounding of cos/sin (an ellipse centred on the
+    # real axis), and the dense check below covers the whole curve
+    th = 2 * np.pi * np.arange(n_boundary // 2 + 1) / n_boundary
     cth, sth = np.cos(th), np.sin(th)
     tol = 1e-9
 
-    first = np.zeros(n_boundary, dtype=bool)
+    first = np.zeros(th.size, dtype=bool)
     first[::16] = True
 
     def outside(q, a, b, cols) -> np.ndarray:
         """(K, len(cols)) bool: samples ``cols`` of each ellipse not inside."""
-        z = q[:, None] + a[:, None] * cth[cols] + 1j * b[:, None] * sth[cols]
+        x = q[:, None] + a[:, None] * cth[cols]
+        y = b[:, None] * sth[cols]
+        # log z in real arithmetic (~4x faster than the complex log; the
+        # same angle, the modulus' log within an ulp: it only decides
+        # inside / outside against the margin tol)
         with np.errstate(all="ignore"):
-            return ~(reg.value(np.log(z) / Ts) < -tol)
+            lz = 0.5 * np.log(x * x + y * y) + 1j * np.arctan2(y, x)
+            return ~(reg.value(lz / Ts) < -tol)
 
     def fits(q, a, b) -> np.ndarray:
         """(K,) bool: ellipses ``(q_i, a_i, b_i)`` whose samples map inside
