@@ -7,8 +7,10 @@ A lumped thermal RC network (paper eq. 4) with a first-order sensor lag
     dx/dt = A_k x + B_k u,    y = C x                                  (paper eqs. 6-7)
 
 States are temperature deviations from ambient [K]; for a thermal network
-``x = [dθ_1 .. dθ_N, dy]`` where the last state is the sensor, followed
-by the disturbance ``w`` [K] of ``[disturbance]`` when the spec has one. Inputs
+``x = [dθ_1 .. dθ_N, dy]`` where the last state is the sensor (with
+``[sensor] T2``: ``[dθ_1 .. dθ_N, ds, dy]``, ``s`` the first of two sensor
+stages in series, ``y`` the reading), followed by the disturbance ``w``
+[K] of ``[disturbance]`` when the spec has one. Inputs
 ``u`` are the heater powers [W] (or the declared units of a raw model).
 The estimated quantity is ``x[estimate_index]`` (θ_1 for a network).
 """
@@ -111,9 +113,11 @@ def rc_network(G: np.ndarray, loss: np.ndarray, heater_node, heater_gain) -> tup
 
 
 def thermal_ab(cap: np.ndarray, K: np.ndarray, Bw: np.ndarray, sensor_T: float, sensor_gain: float = 1.0,
-               extra_states: int = 0) -> tuple[np.ndarray, np.ndarray]:
+               extra_states: int = 0, sensor_T2: float | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Continuous ``(A, B)`` of one mode: the network ``(cap, K, Bw)`` of
-    :func:`rc_network` plus the sensor lag (eq. 5, ``T dy/dt = gain dθ_1 - y``).
+    :func:`rc_network` plus the sensor lag (eq. 5, ``T dy/dt = gain dθ_1 - y``),
+    or with ``sensor_T2`` two lags in series (``T ds/dt = gain dθ_1 - s``,
+    ``T2 dy/dt = s - y``).
 
     Parameters
     ----------
@@ -124,29 +128,36 @@ def thermal_ab(cap: np.ndarray, K: np.ndarray, Bw: np.ndarray, sensor_T: float, 
     sensor_gain : float [1], sensor DC gain.
     extra_states : int, zero rows/columns appended after the sensor (the
         disturbance state of ``[disturbance]``, filled in by the caller).
+    sensor_T2 : float [s] or None, lag of a second sensor stage.
 
     Returns
     -------
     A : ndarray (n, n) [1/s], B : ndarray (n, m) [K/s/W], ``n = N + 1 +
-        extra_states``; states ``[dθ_1 .. dθ_N, dy, extra]``.
+        (1 with sensor_T2) + extra_states``; states ``[dθ_1 .. dθ_N, dy,
+        extra]`` or ``[dθ_1 .. dθ_N, ds, dy, extra]``.
     """
     N = len(cap)
-    n = N + 1 + extra_states
+    two = sensor_T2 is not None
+    n = N + 1 + two + extra_states
     A = np.zeros((n, n))
     A[:N, :N] = K / cap[:, None]
     # gain 1 keeps 1.0 / T exactly (byte-identical output for existing specs)
     A[N, 0], A[N, N] = (1.0 / sensor_T if sensor_gain == 1.0 else sensor_gain / sensor_T), -1.0 / sensor_T
+    if two:
+        A[N + 1, N], A[N + 1, N + 1] = 1.0 / sensor_T2, -1.0 / sensor_T2
     B = np.zeros((n, Bw.shape[1]))
     B[:N] = Bw / cap[:, None]
     return A, B
 
 
 def _thermal_mode(th, mode, sensor_T: float, sensor_gain: float = 1.0,
-                  dist_node: str | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Paper eq. 4 + eq. 5 (sensor ``T dy/dt = gain dθ_1 - y``) for one mode:
-    ``(A (n, n), B (n, m))`` with ``n = N + 1``, or ``N + 2`` with the
-    disturbance ``w`` [K] (``C_i dθ_i/dt += G0_i w``, ``dw/dt = 0``, ``G0_i``
-    the node's base loss + couplings [W/K])."""
+                  dist_node: str | None = None, sensor_T2: float | None = None
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """Paper eq. 4 + eq. 5 (sensor ``T dy/dt = gain dθ_1 - y``, a second
+    stage with ``sensor_T2``) for one mode: ``(A (n, n), B (n, m))`` with
+    ``n = N + 1`` (+ 1 with ``sensor_T2``), + 1 with the disturbance ``w``
+    [K] (``C_i dθ_i/dt += G0_i w``, ``dw/dt = 0``, ``G0_i`` the node's base
+    loss + couplings [W/K])."""
     idx = {name: i for i, name in enumerate(th.nodes)}
     N = len(th.nodes)
     Cap = np.array([mode.C.get(nm, c) for nm, c in zip(th.nodes, th.C)], dtype=float)
@@ -157,7 +168,8 @@ def _thermal_mode(th, mode, sensor_T: float, sensor_gain: float = 1.0,
         G[i, j] = G[j, i] = c.g
     K, Bw = rc_network(G, loss, [idx[h.node] for h in th.heaters],
                        np.array([mode.heater_gain.get(h.name, h.gain) for h in th.heaters], dtype=float))
-    A, B = thermal_ab(Cap, K, Bw, sensor_T, sensor_gain, extra_states=int(dist_node is not None))
+    A, B = thermal_ab(Cap, K, Bw, sensor_T, sensor_gain, extra_states=int(dist_node is not None),
+                      sensor_T2=sensor_T2)
     if dist_node is not None:
         # w in K: the node's heat balance as if its surroundings were w warmer,
         # flux = G0 w with G0 the node's base conductance sum (same for every
@@ -165,8 +177,12 @@ def _thermal_mode(th, mode, sensor_T: float, sensor_gain: float = 1.0,
         # temperatures' scale for the LMI and the fixed-point formats.
         i = idx[dist_node]
         G0 = th.loss[i] + sum(c.g for c in th.couplings if dist_node in (c.a, c.b))
-        A[i, N + 1] = (G0 if G0 > 0 else 1.0) / Cap[i]
+        A[i, A.shape[0] - 1] = (G0 if G0 > 0 else 1.0) / Cap[i]
     return A, B
+
+
+#: State name of the first sensor stage of a two-pole sensor (``[sensor] T2``).
+SENSOR_STAGE1 = "sensor_stage1"
 
 
 def build(spec) -> SwitchedModel:
@@ -174,12 +190,14 @@ def build(spec) -> SwitchedModel:
     if spec.thermal is not None:
         th = spec.thermal
         dist = spec.disturbance.node if spec.disturbance is not None else None
+        T2 = spec.sensor.T2
         mats = [_thermal_mode(th, m, m.sensor_T if m.sensor_T is not None else spec.sensor.T,
-                              spec.sensor.gain, dist) for m in spec.modes]
-        states = tuple(th.nodes) + ("sensor",) + ((f"{dist}_flux",) if dist else ())
+                              spec.sensor.gain, dist, T2) for m in spec.modes]
+        sens = ("sensor",) if T2 is None else (SENSOR_STAGE1, "sensor")
+        states = tuple(th.nodes) + sens + ((f"{dist}_flux",) if dist else ())
         inputs = tuple(SignalRange(h.name, h.unit, h.min, h.max) for h in th.heaters)
         Cmat = np.zeros((1, len(states)))
-        Cmat[0, len(th.nodes)] = 1.0
+        Cmat[0, len(th.nodes) + len(sens) - 1] = 1.0   # the reading: the last sensor stage
         est = 0
     else:
         ss = spec.statespace

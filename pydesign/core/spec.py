@@ -226,16 +226,20 @@ class Sensor(_Canonical):
     (``reading = ambient + y + offset``; the observer's innovation uses the
     reading minus the offset, rounded to Q(f_T); default 0), its reading
     range [degC] (used for the state bounds) and optionally its ADC
-    (``adc``, :class:`SensorAdc`)."""
+    (``adc``, :class:`SensorAdc`). ``T2`` [s] (thermal models, default
+    none) adds a second sensor pole in series: ``T ds/dt = gain dtheta - s``,
+    ``T2 dy/dt = s - y`` (a thermistor inside a housing; per-mode
+    ``sensor_T`` applies to the first stage)."""
 
     T: Optional[Pos] = None
+    T2: Optional[Pos] = None
     gain: float = Field(default=1.0, gt=0.25, le=4.0, allow_inf_nan=False)
     offset: float = Field(default=0.0, ge=-50.0, le=50.0, allow_inf_nan=False)
     min: Num = -20.0
     max: Num = 300.0
     adc: Optional[SensorAdc] = None
 
-    omit_when: ClassVar[dict[str, object]] = {"adc": None, "offset": 0.0}
+    omit_when: ClassVar[dict[str, object]] = {"adc": None, "offset": 0.0, "T2": None}
 
     @model_validator(mode="after")
     def _range(self):
@@ -406,6 +410,8 @@ class Spec(_Strict):
                 raise ValueError("disturbance needs a [thermal] model (add the state to [statespace])")
             if self.sensor.gain != 1.0:
                 raise ValueError("sensor.gain belongs to a [thermal] model (scale C of [statespace])")
+            if self.sensor.T2 is not None:
+                raise ValueError("sensor.T2 belongs to a [thermal] model (add the state to [statespace])")
             ss = self.statespace
             n, mi = len(ss.states), len(ss.inputs)
             for m in self.modes:

@@ -391,20 +391,21 @@ def noise_levels(ir, logs, T: float, g: float, Ts: float) -> dict:
 def _process_noise(sp, levels: dict, scale: float) -> list:
     mdl = _model.build(sp)
     N = len(sp.thermal.nodes)
-    q = [levels["node"] * scale] * N + [levels["node"] * scale * 0.01]
-    if mdl.n_states > N + 1:   # disturbance w [K]: dtheta_0 = A[0, w] Ts w per step
-        a = float(np.max(np.abs(mdl.A[:, 0, N + 1]))) * sp.Ts
+    q = [levels["node"] * scale] * N + [levels["node"] * scale * 0.01] * (1 + (sp.sensor.T2 is not None))
+    if sp.disturbance is not None:   # disturbance w [K] (the last state): dtheta_0 = A[0, w] Ts w per step
+        a = float(np.max(np.abs(mdl.A[:, 0, -1]))) * sp.Ts
         q.append(levels["node"] * scale / max(a, 1e-9) * 0.1)
     return q
 
 
 def observer_spec(template, ir, T: float, g: float, disturbance: bool, region: dict,
                   objective: str, levels: dict | None = None, noise_scale: float = 1.0,
-                  offset: float = 0.0, T_modes: Sequence | None = None):
+                  offset: float = 0.0, T_modes: Sequence | None = None, T2: float | None = None):
     """The design-file Spec of a fitted network with the sensor (lag ``T``,
     DC gain ``g``, ``offset`` [K], per-mode lags ``T_modes`` (mode id ->
-    s or None) as ``[[modes]] sensor_T``), disturbance and observer
-    settings (``levels``: :func:`noise_levels`, for "h2")."""
+    s or None) as ``[[modes]] sensor_T``, a second pole ``T2`` [s] or
+    None), disturbance and observer settings (``levels``:
+    :func:`noise_levels`, for "h2")."""
     raw = ir.spec.model_dump(exclude_none=True)
     raw["modes"] = [{k: v for k, v in m.items() if v not in ({}, [])} for m in raw["modes"]]
     for k, m in enumerate(raw["modes"]):
@@ -416,6 +417,10 @@ def observer_spec(template, ir, T: float, g: float, disturbance: bool, region: d
         raw["sensor"]["offset"] = float(offset)
     else:
         raw["sensor"].pop("offset", None)
+    if T2 is not None:
+        raw["sensor"]["T2"] = float(T2)
+    else:
+        raw["sensor"].pop("T2", None)
     if disturbance:
         raw["disturbance"] = {"node": ir.spec.thermal.nodes[0]}
     else:
@@ -462,15 +467,49 @@ def _val_rms(runs) -> float:
 # --------------------------------------------------------------------------
 # sensor model
 
-def sensor_pred(T: float, g: float, off: float, lg, Ts: float) -> np.ndarray:
+def sensor_pred(T: float, g: float, off: float, lg, Ts: float, T2: float | None = None) -> np.ndarray:
     """Reading predicted from the thermocouple: ``T dy/dt = g dtheta - y``
     (deviations from ambient, theta held over each period, exact
     discretization), ``reading = ambient + y + off``, started at the first
-    reading [degC] (L,)."""
+    reading [degC] (L,). ``T2`` [s]: a second stage in series
+    (:func:`second_stage`)."""
     d = lg.theta_true - lg.ambient
     a = math.exp(-Ts / T)
     y0 = float(lg.y[0] - lg.ambient[0] - off)
-    return lfilter([0.0, (1.0 - a) * g], [1.0, -a], d, zi=[y0])[0] + lg.ambient + off
+    s = lfilter([0.0, (1.0 - a) * g], [1.0, -a], d, zi=[y0])[0]
+    if T2 is not None:
+        s = second_stage(s, g * d, np.full(len(d), float(T)), T2, Ts, y0)
+    return s + lg.ambient + off
+
+
+def second_stage(s: np.ndarray, gd: np.ndarray, T1: np.ndarray, T2: float, Ts: float,
+                 y0: float) -> np.ndarray:
+    """The second stage of a two-pole sensor, ``T2 dy/dt = s - y``, driven
+    by the first (``T1 ds/dt = g dtheta - s``, theta held over each period),
+    exactly discretized: within a period ``s`` relaxes from ``s_k`` to
+    ``g dtheta_k``, so ``y_{k+1} = a2 y_k + (1 - a2) g dtheta_k + kappa_k
+    (s_k - g dtheta_k)`` with ``a2 = exp(-Ts/T2)`` and ``kappa = (Ts/T2) a2
+    phi1(Ts (1/T2 - 1/T1))``, ``phi1(x) = (e^x - 1)/x``.
+
+    Parameters
+    ----------
+    s : (L,) first-stage deviations [K] before each step; gd : (L,) its input
+        ``g dtheta`` [K]; T1 : (L,) its lag in each step [s]; T2 [s];
+        Ts [s]; y0 : the second stage's start [K].
+
+    Returns
+    -------
+    (L,) second-stage deviations [K] before each step (the reading less
+    ambient and offset). The one place of the second pole in the sensor
+    fits (:func:`sensor_pred`, :func:`sensor_pred_modes`, :func:`corrected`).
+    """
+    a2 = math.exp(-Ts / T2)
+    x = Ts * (1.0 / T2 - 1.0 / np.asarray(T1, float))
+    small = np.abs(x) < 1e-8
+    phi1 = np.where(small, 1.0 + x / 2.0, np.expm1(np.where(small, 1.0, x)) / np.where(small, 1.0, x))
+    kappa = (Ts / T2) * a2 * phi1
+    w = (1.0 - a2) * gd + kappa * (s - gd)
+    return lfilter([0.0, 1.0], [1.0, -a2], w, zi=[y0])[0]
 
 
 def fit_sensor_offset(logs, Ts: float, T_start: float, g_start: float = 1.0) -> tuple:
@@ -488,9 +527,11 @@ def fit_sensor_offset(logs, Ts: float, T_start: float, g_start: float = 1.0) -> 
 MIN_SENSOR_S = 10.0        # a mode needs this much training data for its own sensor lag
 
 
-def sensor_pred_modes(Tm: np.ndarray, g: float, off: float, lg, Ts: float) -> np.ndarray:
+def sensor_pred_modes(Tm: np.ndarray, g: float, off: float, lg, Ts: float,
+                      T2: float | None = None) -> np.ndarray:
     """:func:`sensor_pred` with a lag per mode, ``Tm`` (M,) [s] (exact
-    discretization of each sample in the mode of that sample) [degC] (L,)."""
+    discretization of each sample in the mode of that sample; with ``T2``
+    the first stage's) [degC] (L,)."""
     d = lg.theta_true - lg.ambient
     a = np.exp(-Ts / np.asarray(Tm, float))[lg.mode.astype(int)]
     y = np.empty(len(d))
@@ -508,6 +549,8 @@ def sensor_pred_modes(Tm: np.ndarray, g: float, off: float, lg, Ts: float) -> np
         if s1 - s0 > 1:
             y[s0 + 1:s1] = z[:-1]
         prev = float(z[-1])
+    if T2 is not None:
+        y = second_stage(y, g * d, np.asarray(Tm, float)[lg.mode.astype(int)], T2, Ts, y[0])
     return y + lg.ambient + off
 
 
@@ -541,24 +584,81 @@ def fit_sensor_modes(logs, Ts: float, n_modes: int, T_start: float, g_start: flo
     return Tm, float(g), float(off), own
 
 
-SENSOR_MODELS = ("unit", "gain", "offset", "mode_lag", "mode_lag+offset")   # simplest first
+def fit_sensor_two(logs, Ts: float, n_modes: int, T_start: float, T2_start: float,
+                   g_start: float = 1.0, per_mode: bool = False, with_offset: bool = False) -> tuple:
+    """Least-squares two-pole sensor (:func:`sensor_pred_modes` with
+    ``T2``): the first stage's lag (one for all modes, or per mode with
+    ``per_mode``: modes with at least ``MIN_SENSOR_S`` of data, the others
+    keep ``T_start``), the second stage's ``T2``, one DC gain, optionally an
+    offset (+-10 K, as :func:`fit_sensor_offset`). Both lags at least one
+    period. Returns ``(Tm (n_modes,), T2, g, off, own)``, ``own`` the modes
+    with a lag of their own (empty without ``per_mode``)."""
+    sec = np.zeros(n_modes)
+    for lg in logs:
+        sec += np.bincount(lg.mode.astype(int), minlength=n_modes)[:n_modes] * Ts
+    own = [k for k in range(n_modes) if sec[k] >= MIN_SENSOR_S] if per_mode else []
+    nT = len(own) if per_mode else 1
+
+    def unpack(p):
+        Tm = np.full(n_modes, float(T_start) if per_mode else math.exp(p[0]))
+        if per_mode:
+            Tm[own] = np.exp(p[:nT])
+        return Tm, math.exp(p[nT]), p[nT + 1], (p[nT + 2] if with_offset else 0.0)
+
+    def res(p):
+        Tm, T2, g, off = unpack(p)
+        return np.concatenate([sensor_pred_modes(Tm, g, off, lg, Ts, T2) - lg.y for lg in logs])
+
+    x0 = [math.log(T_start)] * nT + [math.log(T2_start), g_start] + ([0.0] if with_offset else [])
+    lo = [math.log(Ts)] * (nT + 1) + [0.5] + ([-10.0] if with_offset else [])
+    hi = [math.log(1e4)] * (nT + 1) + [1.5] + ([10.0] if with_offset else [])
+    x0 = np.clip(x0, lo, hi)
+    s = least_squares(res, x0, bounds=(lo, hi))
+    Tm, T2, g, off = unpack(s.x)
+    return Tm, float(T2), float(g), float(off), own
+
+
+#: Sensor models, simplest first within each family; the two-pole ones (a
+#: second lag in series, ``[sensor] T2``) come after every one-pole model
+SENSOR_MODELS = ("unit", "gain", "offset", "mode_lag", "mode_lag+offset",
+                 "two_pole", "two_pole+offset", "mode_lag+two_pole", "mode_lag+two_pole+offset")
+#: start of a two-pole fit: the one-lag fit's T split between the stages
+#: (unequal: the two lags enter symmetrically, equal starts sit on a saddle)
+TWO_POLE_SPLIT = (0.6, 0.4)
+
+
+def _two_pole_fit(k: str, logs, Ts: float, n_modes: int, T: float, g: float, common=None) -> tuple:
+    """Fit of two-pole sensor model ``k`` on ``logs`` from the one-lag fit
+    ``(T, g)``; the per-mode ones start from the common two-pole fit
+    ``common`` ``(Tm, T2, g, off, own)`` of the same logs."""
+    off = k.endswith("+offset")
+    if k.startswith("mode_lag"):
+        Tc, T2c, gc = float(common[0][0]), common[1], common[2]
+        return fit_sensor_two(logs, Ts, n_modes, Tc, T2c, gc, per_mode=True, with_offset=off)
+    return fit_sensor_two(logs, Ts, n_modes, TWO_POLE_SPLIT[0] * T, TWO_POLE_SPLIT[1] * T, g,
+                          with_offset=off)
 
 
 def select_sensor(train, fls, Ts: float, T_start: float, n_modes: int | None = None,
                   models: Sequence[str] = SENSOR_MODELS) -> dict:
     """The sensor model by validation, ``models`` simplest first: lag only
     (g = 1), lag + DC gain, + offset, a lag per mode + DC gain
-    (``[[modes]] sensor_T``), the same + offset. Each is fitted on every
-    fold's training part and scored by the reading's RMS residual on its
-    held-out part (pooled over the folds); a richer model wins only with a
-    lower held-out RMS than every simpler one. The winner is refitted on all
-    logs. Returns the ``sensor`` dict of fit.json (``T_s`` the common lag,
-    also the lag of modes without their own; ``T_modes`` per mode id or
-    None, ``gain``, ``offset``, ``model``, held-out RMS per model)."""
+    (``[[modes]] sensor_T``), the same + offset, then the same with a second
+    lag in series (``[sensor] T2``): two poles + DC gain, + offset, a
+    first-stage lag per mode, + offset. Each is fitted on every fold's
+    training part and scored by the reading's RMS residual on its held-out
+    part (pooled over the folds); a richer model wins only with a held-out
+    RMS more than ``PARSIMONY`` below the best simpler one's. The winner is
+    refitted on all logs. Returns the ``sensor`` dict of fit.json (``T_s``
+    the common lag (of the first stage with two poles), also the lag of
+    modes without their own; ``T_modes`` per mode id or None, ``T2_s`` the
+    second stage's lag or None, ``gain``, ``offset``, ``model``, held-out
+    RMS per model)."""
     if n_modes is None:
         n_modes = int(max(int(lg.mode.max()) for lg in train)) + 1
     sf = _paper.fit_sensor(train, Ts, T_start)
     res = {k: [] for k in models}
+    two = [k for k in models if "two_pole" in k]
     for tr, ho in fls:
         s = _paper.fit_sensor(tr, Ts, sf.T)
         preds = {}
@@ -573,38 +673,76 @@ def select_sensor(train, fls, Ts: float, T_start: float, n_modes: int | None = N
             if k in res:
                 Tm, gm, om, _ = fit_sensor_modes(tr, Ts, n_modes, s.T, s.g, k.endswith("offset"))
                 preds[k] = lambda lg, Tm=Tm, gm=gm, om=om: sensor_pred_modes(Tm, gm, om, lg, Ts)
+        fits2 = {}
+        if two:
+            fits2["two_pole"] = _two_pole_fit("two_pole", tr, Ts, n_modes, s.T, s.g)
+        for k in two:
+            if k not in fits2:
+                fits2[k] = _two_pole_fit(k, tr, Ts, n_modes, s.T, s.g, fits2["two_pole"])
+            Tm, T2, gm, om, _ = fits2[k]
+            preds[k] = lambda lg, Tm=Tm, T2=T2, gm=gm, om=om: sensor_pred_modes(Tm, gm, om, lg, Ts, T2)
         for lg in ho:
             for k, f in preds.items():
                 res[k].append(f(lg) - lg.y)
     rms = {k: _paper._rms(np.concatenate(v)) for k, v in res.items()}
     model = models[0]
-    for k in models[1:]:   # each richer model must beat the best simpler one
-        if rms[k] < rms[model]:
+    for k in models[1:]:   # each richer model must beat the best simpler one (by PARSIMONY)
+        if rms[k] < rms[model] * (1.0 - PARSIMONY):
             model = k
-    T_modes = None
+    T_modes, T2 = None, None
     if model == "unit":
         T, g, off = sf.T_unit, 1.0, 0.0
     elif model == "gain":
         T, g, off = sf.T, sf.g, 0.0
     elif model == "offset":
         T, g, off = fit_sensor_offset(train, Ts, sf.T, sf.g)
+    elif "two_pole" in model:
+        common = _two_pole_fit("two_pole", train, Ts, n_modes, sf.T, sf.g)
+        Tm, T2, g, off, own = (common if model == "two_pole" else
+                               _two_pole_fit(model, train, Ts, n_modes, sf.T, sf.g, common))
+        T = float(common[0][0])   # the first stage's common lag: the network fit's, modes without their own
+        T2 = float(f"{T2:.5g}")
+        if own:
+            T_modes = [float(f"{Tm[k]:.5g}") if k in own else None for k in range(n_modes)]
     else:
         Tm, g, off, own = fit_sensor_modes(train, Ts, n_modes, sf.T, sf.g,
                                            model.endswith("offset"))
         T = sf.T   # the network fit's lag and that of modes without data of their own
         T_modes = [float(f"{Tm[k]:.5g}") if k in own else None for k in range(n_modes)]
     off = round(off, 3)   # a tidy design-file value (1 mK; the observer uses this one)
-    return {"T_s": T, "gain": g, "offset": off, "T_modes": T_modes, "fit": dataclasses.asdict(sf),
+    return {"T_s": T, "gain": g, "offset": off, "T_modes": T_modes, "T2_s": T2,
+            "fit": dataclasses.asdict(sf),
             "validation_rms": rms, "model": model,
             "validation_rms_unit": rms.get("unit", math.nan),
             "validation_rms_gain": rms.get("gain", math.nan),
             "validation_rms_offset": rms.get("offset", math.nan)}
 
 
-def corrected(lg, g: float, off: float = 0.0):
+def compensator_lag(sensor: dict) -> tuple:
+    """``(T [s], g)`` of the one-lag model-free compensator G2 for the
+    sensor model of :func:`select_sensor`: its common lag and gain, or,
+    for a two-pole model, the one-lag fit's (G2 inverts one lag)."""
+    if sensor.get("T2_s") is not None:
+        return sensor["fit"]["T"], sensor["fit"]["g"]
+    return sensor["T_s"], sensor["gain"]
+
+
+def corrected(lg, g: float, off: float = 0.0, T2: float | None = None, T1=None, Ts: float | None = None):
     """The log with the reading mapped back to the roller's scale:
     ``ambient + (y - ambient - off) / g`` (the network fit's sensor model
-    has unit gain and no offset)."""
+    has unit gain, no offset and one lag). With a second sensor pole
+    ``T2`` [s] (first-stage lags ``T1`` (M,) per mode id [s], period
+    ``Ts``) the reading is also mapped onto the first stage: the difference
+    of the one- and two-stage predictions from the thermocouple
+    (:func:`sensor_pred_modes`, unit gain) is added, so the network fit's
+    one-lag reading residual keeps its meaning (no differentiation of the
+    noisy reading)."""
+    if T2 is not None:
+        T1 = np.asarray(T1, float)
+        y = lg.ambient + (lg.y - lg.ambient - off) / g
+        one = dataclasses.replace(lg, y=y)
+        y = y + sensor_pred_modes(T1, 1.0, 0.0, one, Ts) - sensor_pred_modes(T1, 1.0, 0.0, one, Ts, T2)
+        return dataclasses.replace(lg, y=y)
     if off == 0.0:
         return _paper._corrected(lg, g)
     return dataclasses.replace(lg, y=lg.ambient + (lg.y - lg.ambient - off) / g)
@@ -689,21 +827,26 @@ def fit(train_paths: Sequence[str | Path], config: str | Path | None = None,
     sensor = select_sensor(train, fls, Ts, template.sensor.T or 4.0, M,
                            grid.get("sensor_models", SENSOR_MODELS))
     T, g, off, Tm = sensor["T_s"], sensor["gain"], sensor["offset"], sensor["T_modes"]
+    T2 = sensor["T2_s"]
+    # the regions' time scale: the sensor's whole lag (its mean delay, T + T2 for two poles)
+    Tr = T + (T2 or 0.0)
     say(f"sensor: T = {T:.3f} s"
         + (" (per mode " + ", ".join(f"{mode_names[k]} {v:.3f}" for k, v in enumerate(Tm)
                                      if v is not None) + ")" if Tm else "")
+        + (f", second pole T2 = {T2:.3f} s" if T2 is not None else "")
         + f", gain = {g:.4f}, offset = {off:+.3f} K (chosen: {sensor['model']}; held-out reading "
         f"RMS " + ", ".join(f"{k} {v:.3f} K" for k, v in sensor["validation_rms"].items())
         + f"); folds: {fold_kind}")
     timings["sensor_s"] = time.perf_counter() - t0
     # the network fit sees the chosen sensor lags (fixed): per mode where chosen, else T (a
     # template's own sensor_T / offset are replaced by what validation chose)
-    tm = _paper._with(template, sensor={"T": T, "offset": 0.0},
+    tm = _paper._with(template, sensor={"T": T, "offset": 0.0, "T2": None},
                       modes=[{**{k: v for k, v in m.model_dump(exclude_none=True).items()
                                  if k != "sensor_T"},
                               **({"sensor_T": Tm[k]} if Tm and Tm[k] is not None else {})}
                              for k, m in enumerate(template.modes)])
-    corr = lambda logs: [corrected(lg, g, off) for lg in logs]   # noqa: E731
+    T1 = np.array([T if not Tm or Tm[k] is None else Tm[k] for k in range(M)])   # first-stage lags
+    corr = lambda logs: [corrected(lg, g, off, T2, T1, Ts) for lg in logs]   # noqa: E731
 
     # 4. structure
     t0 = time.perf_counter()
@@ -734,7 +877,7 @@ def fit(train_paths: Sequence[str | Path], config: str | Path | None = None,
                 if c.objective == "h2" and lv is None:
                     lv = fold_levels[c.struct + (f,)] = noise_levels(ir, corr(tr), T, g, Ts)
                 sp = observer_spec(tmpl_of[c.layer], ir, T, g, c.disturbance, c.region,
-                                   c.objective, lv, c.noise_scale, offset=off, T_modes=Tm)
+                                   c.objective, lv, c.noise_scale, offset=off, T_modes=Tm, T2=T2)
                 F, G, e = float_observer(sp)
             except DesignError as err:
                 c.note = f"fold {f + 1}: {str(err)[:160]}"
@@ -778,12 +921,12 @@ def fit(train_paths: Sequence[str | Path], config: str | Path | None = None,
         if not ok:
             continue
         try:
-            scale[st] = max(region_scale(fold_models[st + (f,)].spec, T) for f in range(len(fls)))
+            scale[st] = max(region_scale(fold_models[st + (f,)].spec, Tr) for f in range(len(fls)))
         except DesignError as e:   # e.g. a fold fit with a pole too fast for Ts
             notes.append(f"{what}: {e}")
             continue
         for at, ft in struct_grid:
-            c = validate(Candidate(N, ov, False, region_from(at / T, scale[st] * ft / T),
+            c = validate(Candidate(N, ov, False, region_from(at / Tr, scale[st] * ft / Tr),
                                    "feasibility", layer=ly))
             cands.append(c)
         best = min((c.score for c in cands if c.struct == st and math.isfinite(c.score)),
@@ -810,7 +953,7 @@ def fit(train_paths: Sequence[str | Path], config: str | Path | None = None,
                 f"disturbance {'yes' if dist else 'no'}")
             for at in grid.get("alpha_T", ALPHA_T):
                 for ft in grid.get("fast_T", FAST_T):
-                    c = Candidate(N, ov, dist, region_from(at / T, scale[st] * ft / T),
+                    c = Candidate(N, ov, dist, region_from(at / Tr, scale[st] * ft / Tr),
                                   "feasibility", layer=ly)
                     if c.key() not in done:
                         done.add(c.key())
@@ -882,7 +1025,7 @@ def fit(train_paths: Sequence[str | Path], config: str | Path | None = None,
             try:
                 F, G, e = float_observer(observer_spec(tmpl_of[c.layer], ir, T, g, c.disturbance,
                                                        c.region, c.objective, lv, c.noise_scale,
-                                                       offset=off, T_modes=Tm))
+                                                       offset=off, T_modes=Tm, T2=T2))
                 sc = _score.score_logs([(lg.t, lg.mode, run_observer(F, G, e, minus_offset(lg, off)),
                                          lg.theta_true) for lg in train])["after_startup"]
                 c.train_score, c.train_max = sc["rms"], sc["max"]
@@ -911,7 +1054,7 @@ def fit(train_paths: Sequence[str | Path], config: str | Path | None = None,
             try:
                 sp = observer_spec(tmpl_of[c.layer], ir, T, g, c.disturbance, c.region, c.objective,
                                    lv if c.objective == "h2" else None, c.noise_scale,
-                                   offset=off, T_modes=Tm)
+                                   offset=off, T_modes=Tm, T2=T2)
                 txt = model_toml(sp, template, c, ir, sensor, train, fold_kind)
                 res = _paper.run_design_text(txt, "model.toml")
             except DesignError as e:
@@ -937,7 +1080,7 @@ def fit(train_paths: Sequence[str | Path], config: str | Path | None = None,
         sp = observer_spec(tmpl_of[winner.layer], fold_models[winner.struct + (f,)], T, g,
                            winner.disturbance, winner.region, winner.objective,
                            fold_levels.get(winner.struct + (f,)), winner.noise_scale, offset=off,
-                           T_modes=Tm)
+                           T_modes=Tm, T2=T2)
         F, G, e = float_observer(sp)
         for lg in ho:
             est = run_observer(F, G, e, minus_offset(lg, off))
@@ -978,6 +1121,8 @@ def model_toml(sp, template, c: Candidate, ir, sensor: dict, train, fold_kind: s
               f"{sensor['T_s']:.4g} s, gain = {sensor['gain']:.4g}, offset = "
               f"{sensor.get('offset', 0.0):.4g} K"
               + (" (per-mode lags: [[modes]] sensor_T)" if sensor.get("T_modes") else "")
+              + (f", second pole in series T2 = {sensor['T2_s']:.4g} s (T ds/dt = gain * dtheta - s, "
+                 f"T2 dy/dt = s - y)" if sensor.get("T2_s") is not None else "")
               + f" ({sensor['model']} chosen on held-out folds).",
               f"Chosen by validation ({fold_kind}, RMS after the first 60 s of each held-out log): "
               f"N = {c.nodes} nodes{' (node 0 a surface layer on the heated body)' if c.layer else ''}, "

@@ -793,6 +793,8 @@ def simulate(spec, log: Log, x0: str | np.ndarray = "auto"):
     temperatures [degC]."""
     if spec.thermal is None:
         raise DesignError("simulate needs a [thermal] design")
+    if spec.sensor.T2 is not None:
+        raise DesignError("the open-loop simulation models a one-lag sensor ([sensor] T2 is set)")
     N = len(spec.thermal.nodes)
     net, _ = _make_net(spec, N, [], [log])
     explicit = not isinstance(x0, str)
@@ -853,6 +855,9 @@ def identify(logs: Sequence[Log], template, nodes: int | str | None = None, free
     if template.thermal is None:
         raise DesignError("identify needs a [thermal] template (a [statespace] model has no "
                           "physical parameters to fit)")
+    if template.sensor.T2 is not None:
+        raise DesignError("identify fits a one-lag sensor: remove [sensor] T2 from the template "
+                          "(pydesign fit chooses a second sensor pole by validation)")
     logs = list(logs)
     if not logs:
         raise DesignError("identify needs at least one log")
