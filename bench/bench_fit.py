@@ -28,7 +28,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from pydesign.core import pipeline, spec as _spec  # noqa: E402
-from pydesign.studies import data, paper, score  # noqa: E402
+from pydesign.studies import data, fit, paper, score  # noqa: E402
 from pydesign.verify import check  # noqa: E402
 
 UNITS = {"public": ROOT / "examples" / "data", "b": Path("/work/shared/data/fuser_machine_b")}
@@ -64,7 +64,7 @@ def main(argv=None) -> int:
     heaters = [s.name for s in res.model.inputs]
     tr_logs = [data.load_log(p, heaters, res.model.ambient_value) for p in train]
     fj = json.loads((out / "fit.json").read_text())
-    T, g = fj["sensor"]["T_s"], fj["sensor"]["gain"]
+    T, g = fit.compensator_lag(fj["sensor"])   # G2 inverts one lag (a two-pole model: the one-lag fit)
     T0, _ = paper.choose_T0(tr_logs, T, g, sp.Ts)
     runs = {"observer (C)": [], "raw sensor": [], "model-free G2": []}
     for p in evals:

@@ -172,3 +172,26 @@ def test_fit_takes_the_second_pole_only_when_validation_wants_it():
     s1 = fit.select_sensor(logs1, fit.folds(logs1, 2)[1], 0.1, 4.0, 2)
     assert s1["model"] == "gain" and s1["T2_s"] is None, s1
     assert s1["T_s"] == pytest.approx(3.0, abs=0.1) and fit.compensator_lag(s1) == (s1["T_s"], s1["gain"])
+
+
+@pytest.mark.parametrize("disturbance", [False, True])
+def test_observer_spec_with_two_poles_sizes_the_h2_noise(disturbance):
+    """fit's observer spec: ``[sensor] T2`` set, one process-noise entry per
+    state (two sensor states, the disturbance last); the design solves."""
+    from types import SimpleNamespace
+
+    sp = _spec.parse(FUSER_TOML.read_text(), "fuser.toml")
+    ir = SimpleNamespace(spec=sp)
+    reg = fit.region_from(0.4 / 5.0, 8.0 / 5.0)
+    lv = {"sensor": 0.2, "node": 0.01}
+    o = fit.observer_spec(sp, ir, 3.4, 0.97, disturbance, reg, "h2", lv, 1.0, offset=-0.5, T2=T2)
+    m = _model.build(o)
+    N = len(sp.thermal.nodes)
+    assert o.sensor.T2 == T2 and o.sensor.offset == -0.5 and m.n_states == N + 2 + disturbance
+    assert len(o.design.process_noise) == m.n_states
+    assert o.design.process_noise[N] == o.design.process_noise[N + 1] < o.design.process_noise[0]
+    o1 = fit.observer_spec(sp, ir, 3.4, 0.97, disturbance, reg, "h2", lv, 1.0)
+    assert o1.sensor.T2 is None and len(o1.design.process_noise) == m.n_states - 1
+    if not disturbance:
+        F, G, e = fit.float_observer(o)
+        assert F.shape[1:] == (N + 2, N + 2) and e == 0

@@ -668,7 +668,7 @@ def run_table1(train_paths, eval_paths, work: str | Path, config: str | Path | N
         dirs[key] = _emit.write(results[key], work / prefix, allow_uncertified=False)
         hosts[key] = _check.HostObserver(dirs[key])
 
-    g, T = fits["multi"].sensor["gain"], fits["multi"].sensor["T_s"]
+    T, g = _fit.compensator_lag(fits["multi"].sensor)
     T0, T0_scores = choose_T0(train, T, g, template.Ts)
     t0 = time.perf_counter()
     stats, traces, rows = {}, {}, []
