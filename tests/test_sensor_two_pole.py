@@ -195,3 +195,11 @@ def test_observer_spec_with_two_poles_sizes_the_h2_noise(disturbance):
     if not disturbance:
         F, G, e = fit.float_observer(o)
         assert F.shape[1:] == (N + 2, N + 2) and e == 0
+
+
+def test_fit_two_poles_with_offset_reports_that_fits_lags():
+    logs = _sensor_logs(1.5, seed=6, off=1.5)
+    s = fit.select_sensor(logs, fit.folds(logs, 2)[1], 0.1, 4.0, 2,
+                          models=("gain", "offset", "two_pole", "two_pole+offset"))
+    assert s["model"] == "two_pole+offset" and s["offset"] == pytest.approx(1.5, abs=0.2), s
+    assert sorted([s["T_s"], s["T2_s"]]) == [pytest.approx(1.5, abs=0.15), pytest.approx(3.0, abs=0.15)]

@@ -700,7 +700,8 @@ def select_sensor(train, fls, Ts: float, T_start: float, n_modes: int | None = N
         common = _two_pole_fit("two_pole", train, Ts, n_modes, sf.T, sf.g)
         Tm, T2, g, off, own = (common if model == "two_pole" else
                                _two_pole_fit(model, train, Ts, n_modes, sf.T, sf.g, common))
-        T = float(common[0][0])   # the first stage's common lag: the network fit's, modes without their own
+        # the first stage's common lag (the network fit's; that of modes without their own)
+        T = float(Tm[0]) if not own else float(common[0][0])
         T2 = float(f"{T2:.5g}")
         if own:
             T_modes = [float(f"{Tm[k]:.5g}") if k in own else None for k in range(n_modes)]
