@@ -1192,11 +1192,12 @@ def report_html(fr: FitResult) -> str:
              f"{'CERTIFIED' if cert.certified else 'NOT CERTIFIED'}; fixed-vs-float bound "
              f"{cert.estimate_error_bound:.3g} K.")
     s = fr.sensor
-    rep.text(f"Sensor: T = {s['T_s']:.4g} s, DC gain {s['gain']:.4g}, offset "
-             f"{s.get('offset', 0.0):+.3f} K ({s['model']}; held-out reading RMS: lag only "
-             f"{s['validation_rms_unit']:.3f} K, with a DC gain {s['validation_rms_gain']:.3f} K, "
-             f"with a DC gain and an offset {s.get('validation_rms_offset', math.nan):.3f} K; a "
-             f"richer model is kept only when it lowers the held-out RMS).")
+    rep.text(f"Sensor: T = {s['T_s']:.4g} s"
+             + (f", second pole in series T2 = {s['T2_s']:.4g} s" if s.get("T2_s") is not None else "")
+             + f", DC gain {s['gain']:.4g}, offset {s.get('offset', 0.0):+.3f} K ({s['model']}; "
+             "held-out reading RMS: " + ", ".join(f"{k} {v:.3f} K" for k, v in s["validation_rms"].items())
+             + f"; a richer model is kept only when it lowers the held-out RMS by more than "
+             f"{PARSIMONY:.0%}).")
     rep.heading("Validation errors per mode (held-out folds, after start-up) [K]")
     rows = [["pooled", vs["after_startup"]["rms"], vs["after_startup"]["mean"],
              vs["after_startup"]["max"], raw["after_startup"]["rms"]]]
