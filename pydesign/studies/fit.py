@@ -10,8 +10,9 @@ never by a constant tuned on one machine:
 2. **Sensor**: ``T dy/dt = g dtheta - y``, ``reading = ambient + y + offset``
    fitted thermocouple -> reading (:func:`select_sensor`): lag only, + DC
    gain ``g``, + ``offset``, a lag per mode (``[[modes]] sensor_T``) + DC
-   gain, the same + offset; a richer model is kept only when it lowers the
-   reading's residual on the held-out folds.
+   gain, the same + offset, then the same with a second lag in series
+   (``[sensor] T2``); a richer model is kept only when it lowers the
+   reading's residual on the held-out folds (by more than ``PARSIMONY``).
 3. **Folds**: leave-one-log-out when every log visits every mode, else
    time-blocked halves of every log.
 4. **Structure**: for N = 1 .. (template nodes) thermal nodes, with and
