@@ -236,7 +236,8 @@ def test_modes_seen_only_in_startup_share_the_base_parameters(small_fit):
 def test_surface_layer_template_and_region_scale():
     """The surface-layer structure: a thin sensed node 0 ahead of the
     template's heated node 0 (heater stays there), the template's per-mode
-    node-0 losses on the layer; its fast pole scales the region grid up."""
+    node-0 losses and contacts on the layer; its fast pole scales the
+    region grid up."""
     from pydesign.resources import example
     from pydesign.studies import fit
 
@@ -250,7 +251,14 @@ def test_surface_layer_template_and_region_scale():
     assert th.heaters[0].node == "roller" and th.loss[0] == 0.0 and th.loss[1:] == template.thermal.loss
     g = th.couplings[0]
     assert (g.a, g.b) == ("surface", "roller") and th.C[0] / g.g == pytest.approx(T / 8, rel=1e-3)
-    assert t.modes[2].loss == {"surface": 0.7} and t.modes[2].couplings == template.modes[2].couplings
+    assert t.modes[2].loss == {"surface": 0.7}
+    # a mode's contact (the nip: a coupling of node 0 only in that mode) acts on the surface;
+    # the base couplings (conduction inside the unit) stay on the body
+    nip = template.modes[2].couplings[0]
+    assert (nip.a, nip.b) == ("roller", "pressure")
+    assert [(c.a, c.b, c.g) for c in t.modes[2].couplings] == [("surface", "pressure", nip.g)]
+    assert [(c.a, c.b, c.g) for c in th.couplings[1:]] == [(c.a, c.b, c.g)
+                                                           for c in template.thermal.couplings]
     mdl = _model.build(t)
     assert mdl.state_names[0] == "surface" and mdl.C[0, 4] == 1.0 and mdl.estimate_index == 0
     assert fit.region_scale(template, T) == 1.0        # the sensor lag is the fastest scale

@@ -212,14 +212,20 @@ def layer_template(template, T: float):
     surface, which is a thin layer on the heated body (the template's node
     0): the lamp heats the body and the surface follows it with a short lag,
     while a contact that starts with a mode (the pressure roller's nip,
-    paper) cools the surface first. The template's per-mode loss of node 0
-    moves to the layer (contact losses act on the surface); per-mode
-    couplings stay where the template puts them. Its base loss is 0 (fixed:
-    a loss of the layer and one of the body are the same to the data, the
-    strict final fit refuses the pair). Start values: a tenth of node 0's
-    capacity, a conductance giving a lag of ``T / 8``
-    (the sensor lag sets the time scale); the fit refines them and
-    validation decides whether the layer is kept."""
+    paper) cools the surface first. So the template's per-mode loss of node
+    0 and its per-mode couplings of node 0 (a coupling that exists only in a
+    mode is a contact: the nip) move to the layer; the base couplings
+    (conduction inside the unit) stay on the body. A contact on the layer
+    draws heat according to the partner's temperature: after a long print
+    job the pressure roller is cool and the nip cools the surface more than
+    after a short one -- with the nip on the body, the observer explained
+    that surface error by dragging the body's estimate, which was then wrong
+    when the roller stopped (issue 11, unit B's peak). The layer's base loss
+    is 0 (fixed: a loss of the layer and one of the body are the same to the
+    data, the strict final fit refuses the pair). Start values: a tenth of
+    node 0's capacity, a conductance giving a lag of ``T / 8`` (the sensor
+    lag sets the time scale); the fit refines them and validation decides
+    whether the layer is kept."""
     th = template.thermal
     n0 = th.nodes[0]
     name = "surface"
@@ -235,6 +241,8 @@ def layer_template(template, T: float):
     for m in raw["modes"]:
         if n0 in m.get("loss", {}):
             m["loss"] = {(name if k == n0 else k): v for k, v in m["loss"].items()}
+        for c in m.get("couplings", []):   # a mode's contact acts on the surface
+            c.update({k: name for k in ("a", "b") if c[k] == n0})
     return _spec.Spec.model_validate(raw)
 
 
@@ -470,23 +478,13 @@ def _val_rms(runs) -> float:
 # --------------------------------------------------------------------------
 # sensor model
 
-def sensor_pred(T: float, g: float, off: float, lg, Ts: float) -> np.ndarray:
-    """Reading predicted from the thermocouple: ``T dy/dt = g dtheta - y``
-    (deviations from ambient, theta held over each period, exact
-    discretization), ``reading = ambient + y + off``, started at the first
-    reading [degC] (L,)."""
-    d = lg.theta_true - lg.ambient
-    a = math.exp(-Ts / T)
-    y0 = float(lg.y[0] - lg.ambient[0] - off)
-    return lfilter([0.0, (1.0 - a) * g], [1.0, -a], d, zi=[y0])[0] + lg.ambient + off
-
-
 def fit_sensor_offset(logs, Ts: float, T_start: float, g_start: float = 1.0) -> tuple:
-    """Least-squares ``(T, g, off)`` of :func:`sensor_pred` on logs with the
-    thermocouple; the offset is bounded to +-10 K (a sensor reading further
+    """Least-squares ``(T, g, off)`` of :func:`paper._sensor_pred` on logs
+    with the thermocouple; the offset is bounded to +-10 K (a sensor reading further
     off is a wiring or calibration fault, not a model parameter)."""
     def res(p):
-        return np.concatenate([sensor_pred(math.exp(p[0]), p[1], p[2], lg, Ts) - lg.y for lg in logs])
+        return np.concatenate([_paper._sensor_pred(math.exp(p[0]), p[1], lg, Ts, p[2]) - lg.y
+                               for lg in logs])
 
     s = least_squares(res, [math.log(T_start), g_start, 0.0],
                       bounds=([math.log(Ts), 0.5, -10.0], [math.log(1e4), 1.5, 10.0]))
@@ -497,7 +495,7 @@ MIN_SENSOR_S = 10.0        # a mode needs this much training data for its own se
 
 
 def sensor_pred_modes(Tm: np.ndarray, g: float, off: float, lg, Ts: float) -> np.ndarray:
-    """:func:`sensor_pred` with a lag per mode, ``Tm`` (M,) [s] (exact
+    """:func:`paper._sensor_pred` with a lag per mode, ``Tm`` (M,) [s] (exact
     discretization of each sample in the mode of that sample) [degC] (L,)."""
     d = lg.theta_true - lg.ambient
     a = np.exp(-Ts / np.asarray(Tm, float))[lg.mode.astype(int)]
@@ -571,12 +569,12 @@ def select_sensor(train, fls, Ts: float, T_start: float, n_modes: int | None = N
         s = _paper.fit_sensor(tr, Ts, sf.T)
         preds = {}
         if "unit" in res:
-            preds["unit"] = lambda lg: sensor_pred(s.T_unit, 1.0, 0.0, lg, Ts)
+            preds["unit"] = lambda lg: _paper._sensor_pred(s.T_unit, 1.0, lg, Ts, 0.0)
         if "gain" in res:
-            preds["gain"] = lambda lg: sensor_pred(s.T, s.g, 0.0, lg, Ts)
+            preds["gain"] = lambda lg: _paper._sensor_pred(s.T, s.g, lg, Ts, 0.0)
         if "offset" in res:
             To, go, oo = fit_sensor_offset(tr, Ts, s.T, s.g)
-            preds["offset"] = lambda lg, To=To, go=go, oo=oo: sensor_pred(To, go, oo, lg, Ts)
+            preds["offset"] = lambda lg, To=To, go=go, oo=oo: _paper._sensor_pred(To, go, lg, Ts, oo)
         for k in ("mode_lag", "mode_lag+offset"):
             if k in res:
                 Tm, gm, om, _ = fit_sensor_modes(tr, Ts, n_modes, s.T, s.g, k.endswith("offset"))
@@ -607,15 +605,6 @@ def select_sensor(train, fls, Ts: float, T_start: float, n_modes: int | None = N
             "validation_rms_unit": rms.get("unit", math.nan),
             "validation_rms_gain": rms.get("gain", math.nan),
             "validation_rms_offset": rms.get("offset", math.nan)}
-
-
-def corrected(lg, g: float, off: float = 0.0):
-    """The log with the reading mapped back to the roller's scale:
-    ``ambient + (y - ambient - off) / g`` (the network fit's sensor model
-    has unit gain and no offset)."""
-    if off == 0.0:
-        return _paper._corrected(lg, g)
-    return dataclasses.replace(lg, y=lg.ambient + (lg.y - lg.ambient - off) / g)
 
 
 def minus_offset(lg, off: float):
@@ -711,7 +700,7 @@ def fit(train_paths: Sequence[str | Path], config: str | Path | None = None,
                                  if k != "sensor_T"},
                               **({"sensor_T": Tm[k]} if Tm and Tm[k] is not None else {})}
                              for k, m in enumerate(template.modes)])
-    corr = lambda logs: [corrected(lg, g, off) for lg in logs]   # noqa: E731
+    corr = lambda logs: [_paper._corrected(lg, g, off) for lg in logs]   # noqa: E731
 
     # 4. structure
     t0 = time.perf_counter()
@@ -886,11 +875,14 @@ def fit(train_paths: Sequence[str | Path], config: str | Path | None = None,
         lv = noise_levels(ir, train_c, T, g, Ts)
         say(f"observer settings on the final model: {len(group)} candidates on the training logs")
 
+        final_spec = {}   # candidate key -> its design-file Spec on the final model
+
         def on_final(c):
             try:
-                F, G, e = float_observer(observer_spec(tmpl_of[c.layer], ir, T, g, c.disturbance,
-                                                       c.region, c.objective, lv, c.noise_scale,
-                                                       offset=off, T_modes=Tm))
+                sp = final_spec[c.key()] = observer_spec(tmpl_of[c.layer], ir, T, g, c.disturbance,
+                                                         c.region, c.objective, lv, c.noise_scale,
+                                                         offset=off, T_modes=Tm)
+                F, G, e = float_observer(sp)
                 sc = _score.score_logs([(lg.t, lg.mode, run_observer(F, G, e, minus_offset(lg, off)),
                                          lg.theta_true) for lg in train])["after_startup"]
                 c.train_score, c.train_max = sc["rms"], sc["max"]
@@ -917,10 +909,7 @@ def fit(train_paths: Sequence[str | Path], config: str | Path | None = None,
                 continue
             say(f"pipeline for {c.label()}")
             try:
-                sp = observer_spec(tmpl_of[c.layer], ir, T, g, c.disturbance, c.region, c.objective,
-                                   lv if c.objective == "h2" else None, c.noise_scale,
-                                   offset=off, T_modes=Tm)
-                txt = model_toml(sp, template, c, ir, sensor, train, fold_kind)
+                txt = model_toml(final_spec[c.key()], template, c, ir, sensor, train, fold_kind)
                 res = _paper.run_design_text(txt, "model.toml")
             except DesignError as e:
                 c.note = f"pipeline refused: {str(e)[:160]}"

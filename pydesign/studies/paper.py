@@ -399,11 +399,15 @@ class SensorFit:
     samples: int
 
 
-def _sensor_pred(T: float, g: float, lg, Ts: float) -> np.ndarray:
+def _sensor_pred(T: float, g: float, lg, Ts: float, off: float = 0.0) -> np.ndarray:
+    """Reading predicted from the thermocouple: ``T dy/dt = g dtheta - y``
+    (deviations from ambient, theta held over each period, exact
+    discretization), ``reading = ambient + y + off``, started at the first
+    reading [degC] (L,)."""
     d = lg.theta_true - lg.ambient
     a = math.exp(-Ts / T)
-    y0 = float(lg.y[0] - lg.ambient[0])
-    return lfilter([0.0, (1.0 - a) * g], [1.0, -a], d, zi=[y0])[0] + lg.ambient
+    y0 = float(lg.y[0] - lg.ambient[0] - off)
+    return lfilter([0.0, (1.0 - a) * g], [1.0, -a], d, zi=[y0])[0] + lg.ambient + off
 
 
 def fit_sensor(logs, Ts: float, T_start: float = 4.0) -> SensorFit:
@@ -427,11 +431,13 @@ def fit_sensor(logs, Ts: float, T_start: float = 4.0) -> SensorFit:
                      samples=int(sum(len(lg.y) for lg in logs)))
 
 
-def _corrected(lg, g: float):
-    """The log with the reading divided by the sensor DC gain (deviation)."""
-    if g == 1.0:
+def _corrected(lg, g: float, off: float = 0.0):
+    """The log with the reading mapped back to the roller's scale:
+    ``ambient + (y - ambient - off) / g`` (sensor DC gain ``g``, offset
+    ``off`` [K]; the network fit's sensor model has unit gain, no offset)."""
+    if g == 1.0 and off == 0.0:
         return lg
-    return dataclasses.replace(lg, y=lg.ambient + (lg.y - lg.ambient) / g)
+    return dataclasses.replace(lg, y=lg.ambient + (lg.y - lg.ambient - off) / g)
 
 
 def _merged(lg):
