@@ -251,14 +251,15 @@ def test_surface_layer_template_and_region_scale():
     assert th.heaters[0].node == "roller" and th.loss[0] == 0.0 and th.loss[1:] == template.thermal.loss
     g = th.couplings[0]
     assert (g.a, g.b) == ("surface", "roller") and th.C[0] / g.g == pytest.approx(T / 8, rel=1e-3)
-    assert t.modes[2].loss == {"surface": 0.7}
-    # a mode's contact (the nip: a coupling of node 0 only in that mode) acts on the surface;
-    # the base couplings (conduction inside the unit) stay on the body
+    assert t.modes[2].loss == {"surface": 0.7} and t.modes[2].couplings == template.modes[2].couplings
+    # contacts=True: a mode's contact (the nip: a coupling of node 0 only in that mode) acts on
+    # the surface; the base couplings (conduction inside the unit) stay on the body
+    tc = fit.layer_template(template, T, contacts=True)
     nip = template.modes[2].couplings[0]
     assert (nip.a, nip.b) == ("roller", "pressure")
-    assert [(c.a, c.b, c.g) for c in t.modes[2].couplings] == [("surface", "pressure", nip.g)]
-    assert [(c.a, c.b, c.g) for c in th.couplings[1:]] == [(c.a, c.b, c.g)
-                                                           for c in template.thermal.couplings]
+    assert [(c.a, c.b, c.g) for c in tc.modes[2].couplings] == [("surface", "pressure", nip.g)]
+    assert tc.thermal == th and tc.modes[2].loss == {"surface": 0.7}
+    assert tc != t
     mdl = _model.build(t)
     assert mdl.state_names[0] == "surface" and mdl.C[0, 4] == 1.0 and mdl.estimate_index == 0
     assert fit.region_scale(template, T) == 1.0        # the sensor lag is the fastest scale

@@ -176,6 +176,7 @@ class Candidate:
     per_fold: list = field(default_factory=list)
     note: str = ""
     layer: bool = False         # a surface layer node ahead of the template's node 0 (layer_template)
+    contacts: bool = False      # with the layer: the modes' contacts act on it (layer_template)
     train_score: float = math.nan   # the final model's float observer on the training logs [K]
     val_max: float = math.nan       # validation max |error| after start-up [K] (diagnostic, fit.json)
     train_max: float = math.nan     # the final model's max |error| on the training logs [K] (diagnostic)
@@ -183,17 +184,19 @@ class Candidate:
     def label(self) -> str:
         r = self.region
         obj = self.objective + (f"(process noise x{self.noise_scale:g})" if self.objective == "h2" else "")
-        return (f"N={self.nodes}{' surface-layer' if self.layer else ''} overrides={self.overrides} "
+        return (f"N={self.nodes}{' surface-layer' if self.layer else ''}"
+                f"{' contacts-on-layer' if self.contacts else ''} overrides={self.overrides} "
                 f"disturbance={'yes' if self.disturbance else 'no'} "
                 f"region=ellipse(c={r['c']:.4g},ra={r['ra']:.4g},rb={r['rb']:.4g}) {obj}")
 
     @property
     def struct(self) -> tuple:
-        """The network structure: (layer, nodes, overrides)."""
-        return (self.layer, self.nodes, self.overrides)
+        """The network structure: (layer, nodes, overrides, contacts)."""
+        return (self.layer, self.nodes, self.overrides, self.contacts)
 
     def key(self) -> tuple:
-        return (self.layer, self.nodes, self.overrides, self.disturbance, self.region["c"],
+        return (self.layer, self.nodes, self.overrides, self.contacts, self.disturbance,
+                self.region["c"],
                 self.region["ra"], self.objective, self.noise_scale)
 
 
@@ -205,7 +208,7 @@ def region_from(alpha: float, fast: float) -> dict:
             "rb": float(f"{c:.6g}")}
 
 
-def layer_template(template, T: float):
+def layer_template(template, T: float, contacts: bool = False):
     """The template with a thin surface layer as the sensed node 0.
 
     Physical reading: the thermistor and the thermocouple touch the roller's
@@ -213,14 +216,15 @@ def layer_template(template, T: float):
     0): the lamp heats the body and the surface follows it with a short lag,
     while a contact that starts with a mode (the pressure roller's nip,
     paper) cools the surface first. So the template's per-mode loss of node
-    0 and its per-mode couplings of node 0 (a coupling that exists only in a
-    mode is a contact: the nip) move to the layer; the base couplings
-    (conduction inside the unit) stay on the body. A contact on the layer
-    draws heat according to the partner's temperature: after a long print
-    job the pressure roller is cool and the nip cools the surface more than
-    after a short one -- with the nip on the body, the observer explained
-    that surface error by dragging the body's estimate, which was then wrong
-    when the roller stopped (issue 11, unit B's peak). The layer's base loss
+    0 moves to the layer. ``contacts``: its per-mode couplings of node 0 (a
+    coupling that exists only in a mode is a contact: the nip) move to the
+    layer too (else they stay on the body); the base couplings (conduction
+    inside the unit) stay on the body. A contact on the layer draws heat
+    according to the partner's temperature: after a long print job the
+    pressure roller is cool and the nip cools the surface more than after a
+    short one -- with the nip on the body, unit B's observer explained that
+    surface error by dragging the body's estimate, which was then wrong when
+    the roller stopped (issue 11's peak). Validation decides. The layer's base loss
     is 0 (fixed: a loss of the layer and one of the body are the same to the
     data, the strict final fit refuses the pair). Start values: a tenth of
     node 0's capacity, a conductance giving a lag of ``T / 8`` (the sensor
@@ -241,7 +245,7 @@ def layer_template(template, T: float):
     for m in raw["modes"]:
         if n0 in m.get("loss", {}):
             m["loss"] = {(name if k == n0 else k): v for k, v in m["loss"].items()}
-        for c in m.get("couplings", []):   # a mode's contact acts on the surface
+        for c in (m.get("couplings", []) if contacts else []):   # the contact on the surface
             c.update({k: name for k in ("a", "b") if c[k] == n0})
     return _spec.Spec.model_validate(raw)
 
@@ -714,8 +718,10 @@ def fit(train_paths: Sequence[str | Path], config: str | Path | None = None,
     over_list = list(grid.get("overrides", ("template", "loss0")))
     layer_list = list(grid.get("layer", (False, True)))
     struct_grid = grid.get("struct_grid", STRUCT_GRID)
-    tl = layer_template(tm, T)
-    tmpl_of = {False: tm, True: tl}
+    contact_list = list(grid.get("contacts", (False, True)))
+    # (layer, contacts) -> the template of that structure
+    tmpl_of = {(False, False): tm, (True, False): layer_template(tm, T),
+               (True, True): layer_template(tm, T, contacts=True)}
     fold_models, fold_levels, scale = {}, {}, {}
     cands = []
 
@@ -730,8 +736,8 @@ def fit(train_paths: Sequence[str | Path], config: str | Path | None = None,
                 lv = fold_levels.get(c.struct + (f,)) if c.objective == "h2" else None
                 if c.objective == "h2" and lv is None:
                     lv = fold_levels[c.struct + (f,)] = noise_levels(ir, corr(tr), T, g, Ts)
-                sp = observer_spec(tmpl_of[c.layer], ir, T, g, c.disturbance, c.region,
-                                   c.objective, lv, c.noise_scale, offset=off, T_modes=Tm)
+                sp = observer_spec(tmpl_of[c.layer, c.contacts], ir, T, g, c.disturbance,
+                                   c.region, c.objective, lv, c.noise_scale, offset=off, T_modes=Tm)
                 F, G, e = float_observer(sp)
             except DesignError as err:
                 c.note = f"fold {f + 1}: {str(err)[:160]}"
@@ -745,13 +751,17 @@ def fit(train_paths: Sequence[str | Path], config: str | Path | None = None,
         c.per_fold = per
         return c
 
-    for ly, n, ov in [(ly, n, ov) for ly in layer_list for n in node_list for ov in over_list]:
+    for ly, n, ov, ct in [(ly, n, ov, ct) for ly in layer_list for n in node_list
+                          for ov in over_list for ct in contact_list]:
         N = n + ly   # with a layer: the layer + the template's first n nodes
-        tn = tmpl_of[ly]
+        if ct and (not ly or ov == "loss0" or tmpl_of[True, True] == tmpl_of[True, False]):
+            continue   # no contact to move: the same structure as without
+        tn = tmpl_of[ly, ct]
         if ov == "loss0" and (N == 1 or not any(m.couplings or m.C for m in tn.modes)):
             continue   # one node lumps the couplings into the losses: same as the template
-        st = (ly, N, ov)
-        what = f"N = {N}{' (surface layer)' if ly else ''}, overrides {ov}"
+        st = (ly, N, ov, ct)
+        what = (f"N = {N}{' (surface layer' + (', contacts on it)' if ct else ')') if ly else ''}, "
+                f"overrides {ov}")
         ok = True
         for f, (tr, ho) in enumerate(fls):
             say(f"structure {what}: network fit on fold {f + 1}/{len(fls)}")
@@ -781,7 +791,7 @@ def fit(train_paths: Sequence[str | Path], config: str | Path | None = None,
             continue
         for at, ft in struct_grid:
             c = validate(Candidate(N, ov, False, region_from(at / T, scale[st] * ft / T),
-                                   "feasibility", layer=ly))
+                                   "feasibility", layer=ly, contacts=ct))
             cands.append(c)
         best = min((c.score for c in cands if c.struct == st and math.isfinite(c.score)),
                    default=math.nan)
@@ -800,15 +810,16 @@ def fit(train_paths: Sequence[str | Path], config: str | Path | None = None,
         if c.struct not in structs:
             structs.append(c.struct)
     done = {c.key() for c in cands}
-    for ly, N, ov in structs[:1]:
-        st = (ly, N, ov)
+    for ly, N, ov, ct in structs[:1]:
+        st = (ly, N, ov, ct)
         for dist in grid.get("disturbance", (False, True)):
-            say(f"observer grid for N = {N}{' (surface layer)' if ly else ''}, overrides {ov}, "
+            say(f"observer grid for N = {N}{' (surface layer)' if ly else ''}"
+                f"{' (contacts on it)' if ct else ''}, overrides {ov}, "
                 f"disturbance {'yes' if dist else 'no'}")
             for at in grid.get("alpha_T", ALPHA_T):
                 for ft in grid.get("fast_T", FAST_T):
                     c = Candidate(N, ov, dist, region_from(at / T, scale[st] * ft / T),
-                                  "feasibility", layer=ly)
+                                  "feasibility", layer=ly, contacts=ct)
                     if c.key() not in done:
                         done.add(c.key())
                         cands.append(validate(c))
@@ -818,7 +829,7 @@ def fit(train_paths: Sequence[str | Path], config: str | Path | None = None,
                 b = min(okd, key=lambda c: c.score)
                 for obj in grid.get("objectives", OBJECTIVES):
                     for sc in (grid.get("noise_scales", NOISE_SCALES) if obj == "h2" else (1.0,)):
-                        c = Candidate(N, ov, dist, b.region, obj, sc, layer=ly)
+                        c = Candidate(N, ov, dist, b.region, obj, sc, layer=ly, contacts=ct)
                         if c.key() not in done:
                             done.add(c.key())
                             cands.append(validate(c))
@@ -831,7 +842,8 @@ def fit(train_paths: Sequence[str | Path], config: str | Path | None = None,
                     if c.region not in regs and c.region != top.region:
                         regs.append(c.region)
                 for reg in regs[:2]:
-                    c = Candidate(N, ov, dist, reg, top.objective, top.noise_scale, layer=ly)
+                    c = Candidate(N, ov, dist, reg, top.objective, top.noise_scale, layer=ly,
+                                  contacts=ct)
                     if c.key() not in done:
                         done.add(c.key())
                         cands.append(validate(c))
@@ -857,10 +869,11 @@ def fit(train_paths: Sequence[str | Path], config: str | Path | None = None,
         structs_tried.append(st)
         group = [c for c in ok if c.struct == st]
         say(f"final network fit on all logs: N = {c0.nodes}"
-            f"{' (surface layer)' if c0.layer else ''}, overrides {c0.overrides}")
+            f"{' (surface layer)' if c0.layer else ''}{' (contacts on it)' if c0.contacts else ''}, "
+            f"overrides {c0.overrides}")
         try:
-            ir = fit_network(tmpl_of[c0.layer], train_c, c0.nodes, c0.overrides, strict=True,
-                             ftol=1e-8, shared=shared)
+            ir = fit_network(tmpl_of[c0.layer, c0.contacts], train_c, c0.nodes, c0.overrides,
+                             strict=True, ftol=1e-8, shared=shared)
         except DesignError as e:
             for c in group:
                 c.note = f"final fit refused: {str(e)[:160]}"
@@ -879,9 +892,9 @@ def fit(train_paths: Sequence[str | Path], config: str | Path | None = None,
 
         def on_final(c):
             try:
-                sp = final_spec[c.key()] = observer_spec(tmpl_of[c.layer], ir, T, g, c.disturbance,
-                                                         c.region, c.objective, lv, c.noise_scale,
-                                                         offset=off, T_modes=Tm)
+                sp = final_spec[c.key()] = observer_spec(tmpl_of[c.layer, c.contacts], ir, T, g,
+                                                         c.disturbance, c.region, c.objective, lv,
+                                                         c.noise_scale, offset=off, T_modes=Tm)
                 F, G, e = float_observer(sp)
                 sc = _score.score_logs([(lg.t, lg.mode, run_observer(F, G, e, minus_offset(lg, off)),
                                          lg.theta_true) for lg in train])["after_startup"]
@@ -897,7 +910,7 @@ def fit(train_paths: Sequence[str | Path], config: str | Path | None = None,
             for obj in grid.get("objectives", OBJECTIVES):
                 for sc in (grid.get("noise_scales", NOISE_SCALES) if obj == "h2" else (1.0,)):
                     c = Candidate(top.nodes, top.overrides, top.disturbance, top.region, obj, sc,
-                                  layer=top.layer)
+                                  layer=top.layer, contacts=top.contacts)
                     if c.key() not in done:
                         done.add(c.key())
                         cands.append(validate(c))
@@ -931,8 +944,8 @@ def fit(train_paths: Sequence[str | Path], config: str | Path | None = None,
     # validation traces of the winner (fold models), training score of the final model
     val_runs, traces = [], {}
     for f, (tr, ho) in enumerate(fls):
-        sp = observer_spec(tmpl_of[winner.layer], fold_models[winner.struct + (f,)], T, g,
-                           winner.disturbance, winner.region, winner.objective,
+        sp = observer_spec(tmpl_of[winner.layer, winner.contacts], fold_models[winner.struct + (f,)],
+                           T, g, winner.disturbance, winner.region, winner.objective,
                            fold_levels.get(winner.struct + (f,)), winner.noise_scale, offset=off,
                            T_modes=Tm)
         F, G, e = float_observer(sp)
@@ -977,7 +990,8 @@ def model_toml(sp, template, c: Candidate, ir, sensor: dict, train, fold_kind: s
               + (" (per-mode lags: [[modes]] sensor_T)" if sensor.get("T_modes") else "")
               + f" ({sensor['model']} chosen on held-out folds).",
               f"Chosen by validation ({fold_kind}, RMS after the first 60 s of each held-out log): "
-              f"N = {c.nodes} nodes{' (node 0 a surface layer on the heated body)' if c.layer else ''}, "
+              f"N = {c.nodes} nodes{' (node 0 a surface layer on the heated body)' if c.layer else ''}"
+              f"{' (the modes contacts on the layer)' if c.contacts else ''}, "
               f"per-mode overrides: {c.overrides}, disturbance state: "
               f"{'yes' if c.disturbance else 'no'}, objective {c.objective},",
               f"  region c - ra = {c.region['c'] - c.region['ra']:.4g} rad/s (guaranteed decay), "
