@@ -15,8 +15,10 @@ never by a constant tuned on one machine:
 3. **Folds**: leave-one-log-out when every log visits every mode, else
    time-blocked halves of every log.
 4. **Structure**: for N = 1 .. (template nodes) thermal nodes, with and
-   without a surface layer as the sensed node (:func:`layer_template`), and
-   two sets of per-mode overrides (the template's, or node 0's loss only), the network
+   without a surface layer as the sensed node (:func:`layer_template`; with
+   the template's overrides, the modes' contacts on the body or on the
+   layer), and two sets of per-mode overrides (the template's, or node 0's
+   loss only), the network
    is fitted (``identify.identify``, sensor fixed) on each fold's training
    part; an observer is designed for each of a few regions and scored on the
    held-out part (RMS after start-up, ``score.py``). The regions are tied
@@ -991,7 +993,7 @@ def model_toml(sp, template, c: Candidate, ir, sensor: dict, train, fold_kind: s
               + f" ({sensor['model']} chosen on held-out folds).",
               f"Chosen by validation ({fold_kind}, RMS after the first 60 s of each held-out log): "
               f"N = {c.nodes} nodes{' (node 0 a surface layer on the heated body)' if c.layer else ''}"
-              f"{' (the modes contacts on the layer)' if c.contacts else ''}, "
+              f"{' (per-mode contacts on the layer)' if c.contacts else ''}, "
               f"per-mode overrides: {c.overrides}, disturbance state: "
               f"{'yes' if c.disturbance else 'no'}, objective {c.objective},",
               f"  region c - ra = {c.region['c'] - c.region['ra']:.4g} rad/s (guaranteed decay), "
