@@ -275,6 +275,30 @@ def test_surface_layer_template_and_region_scale():
     assert list(t2.thermal.nodes)[:2] == ["surface_", "surface"]
 
 
+def test_structures_try_the_contacts_on_the_layer_only_where_there_is_one():
+    """Step 4's structures: the contacts variant for the layered structures
+    with the template's overrides only; none for a template whose modes have
+    no coupling of node 0 (nothing to move)."""
+    from pydesign.resources import example
+    from pydesign.studies import fit
+
+    template, _ = _spec.load(example(fit.DEFAULT_TEMPLATE))
+
+    def tmpl_of(t):
+        return {(False, False): t, (True, False): fit.layer_template(t, 4.0),
+                (True, True): fit.layer_template(t, 4.0, contacts=True)}
+
+    st = fit.structures(tmpl_of(template), [1, 2], ["template", "loss0"])
+    assert st == [(False, 1, "template", False), (False, 2, "template", False),
+                  (False, 2, "loss0", False),
+                  (True, 2, "template", False), (True, 2, "template", True), (True, 2, "loss0", False),
+                  (True, 3, "template", False), (True, 3, "template", True), (True, 3, "loss0", False)]
+    plain = fit._paper._with(template, modes=[{"name": m.name, "loss": dict(m.loss)}
+                                              for m in template.modes])
+    st = fit.structures(tmpl_of(plain), [1, 2], ["template", "loss0"])
+    assert not any(ct for *_, ct in st) and (True, 2, "template", False) in st
+
+
 def test_fold_fit_keeps_a_refused_fit_as_it_stands():
     """A fold too short for the strict fit: ``keep_refused`` returns the refused
     solution (parameters as fitted, pruning kept) instead of solving it again;

@@ -252,6 +252,32 @@ def layer_template(template, T: float, contacts: bool = False):
     return _spec.Spec.model_validate(raw)
 
 
+def structures(tmpl_of: dict, node_list, over_list, layer_list=(False, True),
+               contact_list=(False, True)) -> list:
+    """The network structures of step 4, ``(layer, N, overrides, contacts)``.
+
+    tmpl_of : ``(layer, contacts) -> template`` for ``(False, False)``,
+        ``(True, False)`` and ``(True, True)`` (:func:`layer_template`).
+    N is the node count with the layer (the layer + the template's first
+    ``n`` nodes). Skipped as duplicates: the contacts variant where there is
+    no contact to move (no layer, node 0's loss only, or a template whose
+    modes have no coupling of node 0) and "loss0" where it equals the
+    template's overrides (one node, or no per-mode coupling or capacity)."""
+    out = []
+    for ly in layer_list:
+        for n in node_list:
+            for ov in over_list:
+                for ct in contact_list:
+                    N = n + ly
+                    if ct and (not ly or ov == "loss0" or tmpl_of[True, True] == tmpl_of[True, False]):
+                        continue
+                    if ov == "loss0" and (N == 1 or not any(m.couplings or m.C
+                                                            for m in tmpl_of[ly, ct].modes)):
+                        continue
+                    out.append((ly, N, ov, ct))
+    return out
+
+
 def region_scale(spec, T: float) -> float:
     """Factor on the region grid's fastest poles (``FAST_T / T``) so that the
     fastest grid region reaches 1.5x the plant's fastest pole (a fast,
@@ -665,8 +691,9 @@ def fit(train_paths: Sequence[str | Path], config: str | Path | None = None,
     """Run the whole fit (see the module doc); nothing is written here.
 
     grid : optional overrides of the candidate grid, keys ``nodes`` (list of
-        N), ``overrides``, ``alpha_T``, ``fast_T``, ``struct_grid``,
-        ``objectives``, ``disturbance`` (list of bool), ``sensor_models``
+        N), ``overrides``, ``layer`` and ``contacts`` (lists of bool: a
+        surface layer; the modes' contacts on it), ``alpha_T``, ``fast_T``,
+        ``struct_grid``, ``objectives``, ``disturbance`` (list of bool), ``sensor_models``
         (subset of :data:`SENSOR_MODELS`, simplest first) -- for tests.
     merge_modes : fit one model for all modes merged into one (:func:`merged`;
         the single-model observer of ``paper table1``).
@@ -753,15 +780,9 @@ def fit(train_paths: Sequence[str | Path], config: str | Path | None = None,
         c.per_fold = per
         return c
 
-    for ly, n, ov, ct in [(ly, n, ov, ct) for ly in layer_list for n in node_list
-                          for ov in over_list for ct in contact_list]:
-        N = n + ly   # with a layer: the layer + the template's first n nodes
-        if ct and (not ly or ov == "loss0" or tmpl_of[True, True] == tmpl_of[True, False]):
-            continue   # no contact to move: the same structure as without
+    for st in structures(tmpl_of, node_list, over_list, layer_list, contact_list):
+        ly, N, ov, ct = st
         tn = tmpl_of[ly, ct]
-        if ov == "loss0" and (N == 1 or not any(m.couplings or m.C for m in tn.modes)):
-            continue   # one node lumps the couplings into the losses: same as the template
-        st = (ly, N, ov, ct)
         what = (f"N = {N}{' (surface layer' + (', contacts on it)' if ct else ')') if ly else ''}, "
                 f"overrides {ov}")
         ok = True
