@@ -236,7 +236,8 @@ def test_modes_seen_only_in_startup_share_the_base_parameters(small_fit):
 def test_surface_layer_template_and_region_scale():
     """The surface-layer structure: a thin sensed node 0 ahead of the
     template's heated node 0 (heater stays there), the template's per-mode
-    node-0 losses on the layer; its fast pole scales the region grid up."""
+    node-0 losses and contacts on the layer; its fast pole scales the
+    region grid up."""
     from pydesign.resources import example
     from pydesign.studies import fit
 
@@ -251,6 +252,14 @@ def test_surface_layer_template_and_region_scale():
     g = th.couplings[0]
     assert (g.a, g.b) == ("surface", "roller") and th.C[0] / g.g == pytest.approx(T / 8, rel=1e-3)
     assert t.modes[2].loss == {"surface": 0.7} and t.modes[2].couplings == template.modes[2].couplings
+    # contacts=True: a mode's contact (the nip: a coupling of node 0 only in that mode) acts on
+    # the surface; the base couplings (conduction inside the unit) stay on the body
+    tc = fit.layer_template(template, T, contacts=True)
+    nip = template.modes[2].couplings[0]
+    assert (nip.a, nip.b) == ("roller", "pressure")
+    assert [(c.a, c.b, c.g) for c in tc.modes[2].couplings] == [("surface", "pressure", nip.g)]
+    assert tc.thermal == th and tc.modes[2].loss == {"surface": 0.7}
+    assert tc != t
     mdl = _model.build(t)
     assert mdl.state_names[0] == "surface" and mdl.C[0, 4] == 1.0 and mdl.estimate_index == 0
     assert fit.region_scale(template, T) == 1.0        # the sensor lag is the fastest scale
@@ -264,6 +273,30 @@ def test_surface_layer_template_and_region_scale():
         "heaters": [{"name": "lamp", "node": "surface", "gain": 0.85, "max": 750.0}]},
         modes=[{"name": m.name} for m in template.modes]), T)
     assert list(t2.thermal.nodes)[:2] == ["surface_", "surface"]
+
+
+def test_structures_try_the_contacts_on_the_layer_only_where_there_is_one():
+    """Step 4's structures: the contacts variant for the layered structures
+    with the template's overrides only; none for a template whose modes have
+    no coupling of node 0 (nothing to move)."""
+    from pydesign.resources import example
+    from pydesign.studies import fit
+
+    template, _ = _spec.load(example(fit.DEFAULT_TEMPLATE))
+
+    def tmpl_of(t):
+        return {(False, False): t, (True, False): fit.layer_template(t, 4.0),
+                (True, True): fit.layer_template(t, 4.0, contacts=True)}
+
+    st = fit.structures(tmpl_of(template), [1, 2], ["template", "loss0"])
+    assert st == [(False, 1, "template", False), (False, 2, "template", False),
+                  (False, 2, "loss0", False),
+                  (True, 2, "template", False), (True, 2, "template", True), (True, 2, "loss0", False),
+                  (True, 3, "template", False), (True, 3, "template", True), (True, 3, "loss0", False)]
+    plain = fit._paper._with(template, modes=[{"name": m.name, "loss": dict(m.loss)}
+                                              for m in template.modes])
+    st = fit.structures(tmpl_of(plain), [1, 2], ["template", "loss0"])
+    assert not any(ct for *_, ct in st) and (True, 2, "template", False) in st
 
 
 def test_fold_fit_keeps_a_refused_fit_as_it_stands():

@@ -114,7 +114,7 @@ def test_sensor_pred_two_poles_is_the_exact_discretization():
     want = _two_stage_exact(theta - amb, mode, Tm, T2, g, Ts, 30.0 - 22.0 - off) + amb + off
     assert np.max(np.abs(fit.sensor_pred_modes(Tm, g, off, lg, Ts, T2) - want)) < 1e-9
     want1 = _two_stage_exact(theta - amb, np.zeros(n, int), [3.0], T2, g, Ts, 30.0 - 22.0 - off)
-    assert np.max(np.abs(fit.sensor_pred(3.0, g, off, lg, Ts, T2) - want1 - amb - off)) < 1e-9
+    assert np.max(np.abs(fit.sensor_pred_modes(np.full(3, 3.0), g, off, lg, Ts, T2) - want1 - amb - off)) < 1e-9
     # corrected: a noise-free two-pole reading becomes the one-lag reading of its first stage
     lg2 = Log(name="x", t=lg.t, mode=mode, u=lg.u, y=want, ambient=amb, theta_true=theta, columns=())
     c = fit.corrected(lg2, g, off, T2, Tm, Ts)

@@ -16,8 +16,10 @@ never by a constant tuned on one machine:
 3. **Folds**: leave-one-log-out when every log visits every mode, else
    time-blocked halves of every log.
 4. **Structure**: for N = 1 .. (template nodes) thermal nodes, with and
-   without a surface layer as the sensed node (:func:`layer_template`), and
-   two sets of per-mode overrides (the template's, or node 0's loss only), the network
+   without a surface layer as the sensed node (:func:`layer_template`; with
+   the template's overrides, the modes' contacts on the body or on the
+   layer), and two sets of per-mode overrides (the template's, or node 0's
+   loss only), the network
    is fitted (``identify.identify``, sensor fixed) on each fold's training
    part; an observer is designed for each of a few regions and scored on the
    held-out part (RMS after start-up, ``score.py``). The regions are tied
@@ -175,6 +177,7 @@ class Candidate:
     per_fold: list = field(default_factory=list)
     note: str = ""
     layer: bool = False         # a surface layer node ahead of the template's node 0 (layer_template)
+    contacts: bool = False      # with the layer: the modes' contacts act on it (layer_template)
     train_score: float = math.nan   # the final model's float observer on the training logs [K]
     val_max: float = math.nan       # validation max |error| after start-up [K] (diagnostic, fit.json)
     train_max: float = math.nan     # the final model's max |error| on the training logs [K] (diagnostic)
@@ -182,17 +185,19 @@ class Candidate:
     def label(self) -> str:
         r = self.region
         obj = self.objective + (f"(process noise x{self.noise_scale:g})" if self.objective == "h2" else "")
-        return (f"N={self.nodes}{' surface-layer' if self.layer else ''} overrides={self.overrides} "
+        return (f"N={self.nodes}{' surface-layer' if self.layer else ''}"
+                f"{' contacts-on-layer' if self.contacts else ''} overrides={self.overrides} "
                 f"disturbance={'yes' if self.disturbance else 'no'} "
                 f"region=ellipse(c={r['c']:.4g},ra={r['ra']:.4g},rb={r['rb']:.4g}) {obj}")
 
     @property
     def struct(self) -> tuple:
-        """The network structure: (layer, nodes, overrides)."""
-        return (self.layer, self.nodes, self.overrides)
+        """The network structure: (layer, nodes, overrides, contacts)."""
+        return (self.layer, self.nodes, self.overrides, self.contacts)
 
     def key(self) -> tuple:
-        return (self.layer, self.nodes, self.overrides, self.disturbance, self.region["c"],
+        return (self.layer, self.nodes, self.overrides, self.contacts, self.disturbance,
+                self.region["c"],
                 self.region["ra"], self.objective, self.noise_scale)
 
 
@@ -204,21 +209,28 @@ def region_from(alpha: float, fast: float) -> dict:
             "rb": float(f"{c:.6g}")}
 
 
-def layer_template(template, T: float):
+def layer_template(template, T: float, contacts: bool = False):
     """The template with a thin surface layer as the sensed node 0.
 
     Physical reading: the thermistor and the thermocouple touch the roller's
     surface, which is a thin layer on the heated body (the template's node
     0): the lamp heats the body and the surface follows it with a short lag,
     while a contact that starts with a mode (the pressure roller's nip,
-    paper) cools the surface first. The template's per-mode loss of node 0
-    moves to the layer (contact losses act on the surface); per-mode
-    couplings stay where the template puts them. Its base loss is 0 (fixed:
-    a loss of the layer and one of the body are the same to the data, the
-    strict final fit refuses the pair). Start values: a tenth of node 0's
-    capacity, a conductance giving a lag of ``T / 8``
-    (the sensor lag sets the time scale); the fit refines them and
-    validation decides whether the layer is kept."""
+    paper) cools the surface first. So the template's per-mode loss of node
+    0 moves to the layer. ``contacts``: its per-mode couplings of node 0 (a
+    coupling that exists only in a mode is a contact: the nip) move to the
+    layer too (else they stay on the body); the base couplings (conduction
+    inside the unit) stay on the body. A contact on the layer draws heat
+    according to the partner's temperature: after a long print job the
+    pressure roller is cool and the nip cools the surface more than after a
+    short one -- with the nip on the body, unit B's observer explained that
+    surface error by dragging the body's estimate, which was then wrong when
+    the roller stopped (issue 11's peak). Validation decides. The layer's base loss
+    is 0 (fixed: a loss of the layer and one of the body are the same to the
+    data, the strict final fit refuses the pair). Start values: a tenth of
+    node 0's capacity, a conductance giving a lag of ``T / 8`` (the sensor
+    lag sets the time scale); the fit refines them and validation decides
+    whether the layer is kept."""
     th = template.thermal
     n0 = th.nodes[0]
     name = "surface"
@@ -234,7 +246,35 @@ def layer_template(template, T: float):
     for m in raw["modes"]:
         if n0 in m.get("loss", {}):
             m["loss"] = {(name if k == n0 else k): v for k, v in m["loss"].items()}
+        for c in (m.get("couplings", []) if contacts else []):   # the contact on the surface
+            c.update({k: name for k in ("a", "b") if c[k] == n0})
     return _spec.Spec.model_validate(raw)
+
+
+def structures(tmpl_of: dict, node_list, over_list, layer_list=(False, True),
+               contact_list=(False, True)) -> list:
+    """The network structures of step 4, ``(layer, N, overrides, contacts)``.
+
+    tmpl_of : ``(layer, contacts) -> template`` for ``(False, False)``,
+        ``(True, False)`` and ``(True, True)`` (:func:`layer_template`).
+    N is the node count with the layer (the layer + the template's first
+    ``n`` nodes). Skipped as duplicates: the contacts variant where there is
+    no contact to move (no layer, node 0's loss only, or a template whose
+    modes have no coupling of node 0) and "loss0" where it equals the
+    template's overrides (one node, or no per-mode coupling or capacity)."""
+    out = []
+    for ly in layer_list:
+        for n in node_list:
+            for ov in over_list:
+                for ct in contact_list:
+                    N = n + ly
+                    if ct and (not ly or ov == "loss0" or tmpl_of[True, True] == tmpl_of[True, False]):
+                        continue
+                    if ov == "loss0" and (N == 1 or not any(m.couplings or m.C
+                                                            for m in tmpl_of[ly, ct].modes)):
+                        continue
+                    out.append((ly, N, ov, ct))
+    return out
 
 
 def region_scale(spec, T: float) -> float:
@@ -468,21 +508,6 @@ def _val_rms(runs) -> float:
 # --------------------------------------------------------------------------
 # sensor model
 
-def sensor_pred(T: float, g: float, off: float, lg, Ts: float, T2: float | None = None) -> np.ndarray:
-    """Reading predicted from the thermocouple: ``T dy/dt = g dtheta - y``
-    (deviations from ambient, theta held over each period, exact
-    discretization), ``reading = ambient + y + off``, started at the first
-    reading [degC] (L,). ``T2`` [s]: a second stage in series
-    (:func:`second_stage`)."""
-    d = lg.theta_true - lg.ambient
-    a = math.exp(-Ts / T)
-    y0 = float(lg.y[0] - lg.ambient[0] - off)
-    s = lfilter([0.0, (1.0 - a) * g], [1.0, -a], d, zi=[y0])[0]
-    if T2 is not None:
-        s = second_stage(s, g * d, np.full(len(d), float(T)), T2, Ts, y0)
-    return s + lg.ambient + off
-
-
 def second_stage(s: np.ndarray, gd: np.ndarray, T1: np.ndarray, T2: float, Ts: float,
                  y0: float) -> np.ndarray:
     """The second stage of a two-pole sensor, ``T2 dy/dt = s - y``, driven
@@ -502,7 +527,7 @@ def second_stage(s: np.ndarray, gd: np.ndarray, T1: np.ndarray, T2: float, Ts: f
     -------
     (L,) second-stage deviations [K] before each step (the reading less
     ambient and offset). The one place of the second pole in the sensor
-    fits (:func:`sensor_pred`, :func:`sensor_pred_modes`, :func:`corrected`).
+    fits (:func:`sensor_pred_modes`, :func:`corrected`).
     """
     a2 = math.exp(-Ts / T2)
     x = Ts * (1.0 / T2 - 1.0 / np.asarray(T1, float))
@@ -514,11 +539,12 @@ def second_stage(s: np.ndarray, gd: np.ndarray, T1: np.ndarray, T2: float, Ts: f
 
 
 def fit_sensor_offset(logs, Ts: float, T_start: float, g_start: float = 1.0) -> tuple:
-    """Least-squares ``(T, g, off)`` of :func:`sensor_pred` on logs with the
-    thermocouple; the offset is bounded to +-10 K (a sensor reading further
+    """Least-squares ``(T, g, off)`` of :func:`paper._sensor_pred` on logs
+    with the thermocouple; the offset is bounded to +-10 K (a sensor reading further
     off is a wiring or calibration fault, not a model parameter)."""
     def res(p):
-        return np.concatenate([sensor_pred(math.exp(p[0]), p[1], p[2], lg, Ts) - lg.y for lg in logs])
+        return np.concatenate([_paper._sensor_pred(math.exp(p[0]), p[1], lg, Ts, p[2]) - lg.y
+                               for lg in logs])
 
     s = least_squares(res, [math.log(T_start), g_start, 0.0],
                       bounds=([math.log(Ts), 0.5, -10.0], [math.log(1e4), 1.5, 10.0]))
@@ -530,7 +556,7 @@ MIN_SENSOR_S = 10.0        # a mode needs this much training data for its own se
 
 def sensor_pred_modes(Tm: np.ndarray, g: float, off: float, lg, Ts: float,
                       T2: float | None = None) -> np.ndarray:
-    """:func:`sensor_pred` with a lag per mode, ``Tm`` (M,) [s] (exact
+    """:func:`paper._sensor_pred` with a lag per mode, ``Tm`` (M,) [s] (exact
     discretization of each sample in the mode of that sample; with ``T2``
     the first stage's) [degC] (L,)."""
     d = lg.theta_true - lg.ambient
@@ -664,12 +690,12 @@ def select_sensor(train, fls, Ts: float, T_start: float, n_modes: int | None = N
         s = _paper.fit_sensor(tr, Ts, sf.T)
         preds = {}
         if "unit" in res:
-            preds["unit"] = lambda lg: sensor_pred(s.T_unit, 1.0, 0.0, lg, Ts)
+            preds["unit"] = lambda lg: _paper._sensor_pred(s.T_unit, 1.0, lg, Ts, 0.0)
         if "gain" in res:
-            preds["gain"] = lambda lg: sensor_pred(s.T, s.g, 0.0, lg, Ts)
+            preds["gain"] = lambda lg: _paper._sensor_pred(s.T, s.g, lg, Ts, 0.0)
         if "offset" in res:
             To, go, oo = fit_sensor_offset(tr, Ts, s.T, s.g)
-            preds["offset"] = lambda lg, To=To, go=go, oo=oo: sensor_pred(To, go, oo, lg, Ts)
+            preds["offset"] = lambda lg, To=To, go=go, oo=oo: _paper._sensor_pred(To, go, lg, Ts, oo)
         for k in ("mode_lag", "mode_lag+offset"):
             if k in res:
                 Tm, gm, om, _ = fit_sensor_modes(tr, Ts, n_modes, s.T, s.g, k.endswith("offset"))
@@ -745,9 +771,7 @@ def corrected(lg, g: float, off: float = 0.0, T2: float | None = None, T1=None, 
         one = dataclasses.replace(lg, y=y)
         y = y + sensor_pred_modes(T1, 1.0, 0.0, one, Ts) - sensor_pred_modes(T1, 1.0, 0.0, one, Ts, T2)
         return dataclasses.replace(lg, y=y)
-    if off == 0.0:
-        return _paper._corrected(lg, g)
-    return dataclasses.replace(lg, y=lg.ambient + (lg.y - lg.ambient - off) / g)
+    return _paper._corrected(lg, g, off)
 
 
 def minus_offset(lg, off: float):
@@ -802,8 +826,9 @@ def fit(train_paths: Sequence[str | Path], config: str | Path | None = None,
     """Run the whole fit (see the module doc); nothing is written here.
 
     grid : optional overrides of the candidate grid, keys ``nodes`` (list of
-        N), ``overrides``, ``alpha_T``, ``fast_T``, ``struct_grid``,
-        ``objectives``, ``disturbance`` (list of bool), ``sensor_models``
+        N), ``overrides``, ``layer`` and ``contacts`` (lists of bool: a
+        surface layer; the modes' contacts on it), ``alpha_T``, ``fast_T``,
+        ``struct_grid``, ``objectives``, ``disturbance`` (list of bool), ``sensor_models``
         (subset of :data:`SENSOR_MODELS`, simplest first) -- for tests.
     merge_modes : fit one model for all modes merged into one (:func:`merged`;
         the single-model observer of ``paper table1``).
@@ -862,8 +887,10 @@ def fit(train_paths: Sequence[str | Path], config: str | Path | None = None,
     over_list = list(grid.get("overrides", ("template", "loss0")))
     layer_list = list(grid.get("layer", (False, True)))
     struct_grid = grid.get("struct_grid", STRUCT_GRID)
-    tl = layer_template(tm, T)
-    tmpl_of = {False: tm, True: tl}
+    contact_list = list(grid.get("contacts", (False, True)))
+    # (layer, contacts) -> the template of that structure
+    tmpl_of = {(False, False): tm, (True, False): layer_template(tm, T),
+               (True, True): layer_template(tm, T, contacts=True)}
     fold_models, fold_levels, scale = {}, {}, {}
     cands = []
 
@@ -878,8 +905,8 @@ def fit(train_paths: Sequence[str | Path], config: str | Path | None = None,
                 lv = fold_levels.get(c.struct + (f,)) if c.objective == "h2" else None
                 if c.objective == "h2" and lv is None:
                     lv = fold_levels[c.struct + (f,)] = noise_levels(ir, corr(tr), T, g, Ts)
-                sp = observer_spec(tmpl_of[c.layer], ir, T, g, c.disturbance, c.region,
-                                   c.objective, lv, c.noise_scale, offset=off, T_modes=Tm, T2=T2)
+                sp = observer_spec(tmpl_of[c.layer, c.contacts], ir, T, g, c.disturbance,
+                                   c.region, c.objective, lv, c.noise_scale, offset=off, T_modes=Tm, T2=T2)
                 F, G, e = float_observer(sp)
             except DesignError as err:
                 c.note = f"fold {f + 1}: {str(err)[:160]}"
@@ -893,13 +920,11 @@ def fit(train_paths: Sequence[str | Path], config: str | Path | None = None,
         c.per_fold = per
         return c
 
-    for ly, n, ov in [(ly, n, ov) for ly in layer_list for n in node_list for ov in over_list]:
-        N = n + ly   # with a layer: the layer + the template's first n nodes
-        tn = tmpl_of[ly]
-        if ov == "loss0" and (N == 1 or not any(m.couplings or m.C for m in tn.modes)):
-            continue   # one node lumps the couplings into the losses: same as the template
-        st = (ly, N, ov)
-        what = f"N = {N}{' (surface layer)' if ly else ''}, overrides {ov}"
+    for st in structures(tmpl_of, node_list, over_list, layer_list, contact_list):
+        ly, N, ov, ct = st
+        tn = tmpl_of[ly, ct]
+        what = (f"N = {N}{' (surface layer' + (', contacts on it)' if ct else ')') if ly else ''}, "
+                f"overrides {ov}")
         ok = True
         for f, (tr, ho) in enumerate(fls):
             say(f"structure {what}: network fit on fold {f + 1}/{len(fls)}")
@@ -929,7 +954,7 @@ def fit(train_paths: Sequence[str | Path], config: str | Path | None = None,
             continue
         for at, ft in struct_grid:
             c = validate(Candidate(N, ov, False, region_from(at / Tr, scale[st] * ft / Tr),
-                                   "feasibility", layer=ly))
+                                   "feasibility", layer=ly, contacts=ct))
             cands.append(c)
         best = min((c.score for c in cands if c.struct == st and math.isfinite(c.score)),
                    default=math.nan)
@@ -948,15 +973,16 @@ def fit(train_paths: Sequence[str | Path], config: str | Path | None = None,
         if c.struct not in structs:
             structs.append(c.struct)
     done = {c.key() for c in cands}
-    for ly, N, ov in structs[:1]:
-        st = (ly, N, ov)
+    for ly, N, ov, ct in structs[:1]:
+        st = (ly, N, ov, ct)
         for dist in grid.get("disturbance", (False, True)):
-            say(f"observer grid for N = {N}{' (surface layer)' if ly else ''}, overrides {ov}, "
+            say(f"observer grid for N = {N}{' (surface layer)' if ly else ''}"
+                f"{' (contacts on it)' if ct else ''}, overrides {ov}, "
                 f"disturbance {'yes' if dist else 'no'}")
             for at in grid.get("alpha_T", ALPHA_T):
                 for ft in grid.get("fast_T", FAST_T):
                     c = Candidate(N, ov, dist, region_from(at / Tr, scale[st] * ft / Tr),
-                                  "feasibility", layer=ly)
+                                  "feasibility", layer=ly, contacts=ct)
                     if c.key() not in done:
                         done.add(c.key())
                         cands.append(validate(c))
@@ -966,7 +992,7 @@ def fit(train_paths: Sequence[str | Path], config: str | Path | None = None,
                 b = min(okd, key=lambda c: c.score)
                 for obj in grid.get("objectives", OBJECTIVES):
                     for sc in (grid.get("noise_scales", NOISE_SCALES) if obj == "h2" else (1.0,)):
-                        c = Candidate(N, ov, dist, b.region, obj, sc, layer=ly)
+                        c = Candidate(N, ov, dist, b.region, obj, sc, layer=ly, contacts=ct)
                         if c.key() not in done:
                             done.add(c.key())
                             cands.append(validate(c))
@@ -979,7 +1005,8 @@ def fit(train_paths: Sequence[str | Path], config: str | Path | None = None,
                     if c.region not in regs and c.region != top.region:
                         regs.append(c.region)
                 for reg in regs[:2]:
-                    c = Candidate(N, ov, dist, reg, top.objective, top.noise_scale, layer=ly)
+                    c = Candidate(N, ov, dist, reg, top.objective, top.noise_scale, layer=ly,
+                                  contacts=ct)
                     if c.key() not in done:
                         done.add(c.key())
                         cands.append(validate(c))
@@ -1005,10 +1032,11 @@ def fit(train_paths: Sequence[str | Path], config: str | Path | None = None,
         structs_tried.append(st)
         group = [c for c in ok if c.struct == st]
         say(f"final network fit on all logs: N = {c0.nodes}"
-            f"{' (surface layer)' if c0.layer else ''}, overrides {c0.overrides}")
+            f"{' (surface layer)' if c0.layer else ''}{' (contacts on it)' if c0.contacts else ''}, "
+            f"overrides {c0.overrides}")
         try:
-            ir = fit_network(tmpl_of[c0.layer], train_c, c0.nodes, c0.overrides, strict=True,
-                             ftol=1e-8, shared=shared)
+            ir = fit_network(tmpl_of[c0.layer, c0.contacts], train_c, c0.nodes, c0.overrides,
+                             strict=True, ftol=1e-8, shared=shared)
         except DesignError as e:
             for c in group:
                 c.note = f"final fit refused: {str(e)[:160]}"
@@ -1023,11 +1051,14 @@ def fit(train_paths: Sequence[str | Path], config: str | Path | None = None,
         lv = noise_levels(ir, train_c, T, g, Ts)
         say(f"observer settings on the final model: {len(group)} candidates on the training logs")
 
+        final_spec = {}   # candidate key -> its design-file Spec on the final model
+
         def on_final(c):
             try:
-                F, G, e = float_observer(observer_spec(tmpl_of[c.layer], ir, T, g, c.disturbance,
-                                                       c.region, c.objective, lv, c.noise_scale,
-                                                       offset=off, T_modes=Tm, T2=T2))
+                sp = final_spec[c.key()] = observer_spec(tmpl_of[c.layer, c.contacts], ir, T, g,
+                                                         c.disturbance, c.region, c.objective, lv,
+                                                         c.noise_scale, offset=off, T_modes=Tm, T2=T2)
+                F, G, e = float_observer(sp)
                 sc = _score.score_logs([(lg.t, lg.mode, run_observer(F, G, e, minus_offset(lg, off)),
                                          lg.theta_true) for lg in train])["after_startup"]
                 c.train_score, c.train_max = sc["rms"], sc["max"]
@@ -1042,7 +1073,7 @@ def fit(train_paths: Sequence[str | Path], config: str | Path | None = None,
             for obj in grid.get("objectives", OBJECTIVES):
                 for sc in (grid.get("noise_scales", NOISE_SCALES) if obj == "h2" else (1.0,)):
                     c = Candidate(top.nodes, top.overrides, top.disturbance, top.region, obj, sc,
-                                  layer=top.layer)
+                                  layer=top.layer, contacts=top.contacts)
                     if c.key() not in done:
                         done.add(c.key())
                         cands.append(validate(c))
@@ -1054,10 +1085,7 @@ def fit(train_paths: Sequence[str | Path], config: str | Path | None = None,
                 continue
             say(f"pipeline for {c.label()}")
             try:
-                sp = observer_spec(tmpl_of[c.layer], ir, T, g, c.disturbance, c.region, c.objective,
-                                   lv if c.objective == "h2" else None, c.noise_scale,
-                                   offset=off, T_modes=Tm, T2=T2)
-                txt = model_toml(sp, template, c, ir, sensor, train, fold_kind)
+                txt = model_toml(final_spec[c.key()], template, c, ir, sensor, train, fold_kind)
                 res = _paper.run_design_text(txt, "model.toml")
             except DesignError as e:
                 c.note = f"pipeline refused: {str(e)[:160]}"
@@ -1079,8 +1107,8 @@ def fit(train_paths: Sequence[str | Path], config: str | Path | None = None,
     # validation traces of the winner (fold models), training score of the final model
     val_runs, traces = [], {}
     for f, (tr, ho) in enumerate(fls):
-        sp = observer_spec(tmpl_of[winner.layer], fold_models[winner.struct + (f,)], T, g,
-                           winner.disturbance, winner.region, winner.objective,
+        sp = observer_spec(tmpl_of[winner.layer, winner.contacts], fold_models[winner.struct + (f,)],
+                           T, g, winner.disturbance, winner.region, winner.objective,
                            fold_levels.get(winner.struct + (f,)), winner.noise_scale, offset=off,
                            T_modes=Tm, T2=T2)
         F, G, e = float_observer(sp)
@@ -1127,7 +1155,8 @@ def model_toml(sp, template, c: Candidate, ir, sensor: dict, train, fold_kind: s
                  f"T2 dy/dt = s - y)" if sensor.get("T2_s") is not None else "")
               + f" ({sensor['model']} chosen on held-out folds).",
               f"Chosen by validation ({fold_kind}, RMS after the first 60 s of each held-out log): "
-              f"N = {c.nodes} nodes{' (node 0 a surface layer on the heated body)' if c.layer else ''}, "
+              f"N = {c.nodes} nodes{' (node 0 a surface layer on the heated body)' if c.layer else ''}"
+              f"{' (per-mode contacts on the layer)' if c.contacts else ''}, "
               f"per-mode overrides: {c.overrides}, disturbance state: "
               f"{'yes' if c.disturbance else 'no'}, objective {c.objective},",
               f"  region c - ra = {c.region['c'] - c.region['ra']:.4g} rad/s (guaranteed decay), "
