@@ -126,6 +126,14 @@ typedef char pd_assert_int64_is_8_bytes[(sizeof(int64_t) == 8) ? 1 : -1];
 #define PD_LIKELY(x) (x)
 #endif
 
+/* Keep a helper out of line (the generated ARMv6-M row loop: one copy of
+ * its code for every row; no effect on values). */
+#if defined(__GNUC__)
+#define PD_NOINLINE __attribute__((noinline))
+#else
+#define PD_NOINLINE
+#endif
+
 #ifndef PD_SPLIT_MUL
 #if defined(__ARM_ARCH_6M__) || defined(__ARM_ARCH_8M_BASE__)
 #define PD_SPLIT_MUL 1
@@ -197,14 +205,67 @@ static inline int32_t pd_sat(int64_t v, unsigned w, uint32_t *count)
 }
 
 /* Change of binary point from Q(f_from) to Q(f_to), rounded and saturated
- * to w bits: the rule used for init() and estimate(). */
+ * to w bits: the rule used for init() and estimate(), for
+ * |f_from - f_to| <= 31. Its value is
+ *   f_from > f_to:  pd_sat(pd_round_shift((int64_t)v, f_from - f_to), w)
+ *   otherwise:      pd_sat(pd_shl((int64_t)v, f_to - f_from), w)
+ * computed in int32 (ARMv6-M has no 64-bit compare): a rounded right shift
+ * is floor(v / 2^d) plus bit d-1 of v (|.| <= 2^30 + 1, no overflow); a left
+ * shift is range-checked against the w-bit limits divided by 2^d before it
+ * is done (v 2^d >= -2^(w-1) <=> v >= -(floor((2^(w-1) - 1) / 2^d) + 1) for
+ * d < w, v >= 0 for d >= w). */
 static inline int32_t pd_requantize(int32_t v, int f_from, int f_to,
                                     unsigned w, uint32_t *count)
 {
+    const int32_t hi = (int32_t)(((uint32_t)1 << (w - 1u)) - 1u);
+    int32_t r;
     if (f_from > f_to) {
-        return pd_sat(pd_round_shift((int64_t)v, (unsigned)(f_from - f_to)), w, count);
+        const unsigned d = (unsigned)(f_from - f_to);
+        r = ((v >= 0) ? (v >> d) : ~((~v) >> d)) + (int32_t)(((uint32_t)v >> (d - 1u)) & 1u);
+        if (r <= hi && r >= -hi - 1) {
+            return r;
+        }
+        r = (r > hi) ? hi : -hi - 1;
+    } else {
+        const unsigned d = (unsigned)(f_to - f_from);
+        const int32_t vhi = hi >> d;
+        const int32_t vlo = (d < w) ? -vhi - 1 : 0;
+        if (v <= vhi && v >= vlo) {
+            return (int32_t)pd_shl(v, d);
+        }
+        r = (v > vhi) ? hi : -hi - 1;
     }
-    return pd_sat(pd_shl((int64_t)v, (unsigned)(f_to - f_from)), w, count);
+    if (*count != UINT32_MAX) { ++*count; }
+    return r;
+}
+
+/* sat32(y - off) (= pd_sat((int64_t)y - off, 32u, count)) in int32: y is
+ * clamped to the range where y - off fits before the subtraction. The empty
+ * asm (GCC, clang; no instruction) keeps the result an opaque int32: without
+ * it GCC rewrites every later (int64_t)c * result as c * ((int64_t)y - off),
+ * a 64 x 64-bit multiply (6 instructions instead of one SMLAL on ARMv7-M). */
+static inline int32_t pd_sub_sat32(int32_t y, int32_t off, uint32_t *count)
+{
+    const int32_t lo = (off > 0) ? INT32_MIN + off : INT32_MIN;
+    const int32_t hi = (off < 0) ? INT32_MAX + off : INT32_MAX;
+    const int32_t yy = (y < lo) ? lo : (y > hi) ? hi : y;
+    int32_t r;
+    if (yy != y && *count != UINT32_MAX) { ++*count; }
+    r = yy - off;
+#if defined(__GNUC__)
+    __asm__("" : "+r"(r));
+#endif
+    return r;
+}
+
+/* *count + k, saturating at UINT32_MAX: the same count as k saturating
+ * increments (a step counts its clamps in a local and adds them once). */
+static inline void pd_count_add(uint32_t *count, uint32_t k)
+{
+    if (k != 0u) {
+        const uint32_t t = *count + k;
+        *count = (t < k) ? UINT32_MAX : t;
+    }
 }
 
 /* ---- fast row form (see "Fast row form" above; same values) ---- */

@@ -9,9 +9,13 @@ evaluation logs ``public_set1..8`` are never read here):
 2. ``pydesign sweep build/example/fit/model.toml --out build/example/sweep
    --cpu cortex-m4`` over the word lengths of the C tables (16- and 32-bit
    coefficients and states), both realizations, at fit's own region (speed
-   1: the region is fit's validated choice, the sweep picks the fixed point);
+   1: the region is fit's validated choice, the sweep picks the fixed point;
+   a configuration meeting the project's target goals -- Cortex-M4
+   instructions, flash <= 1.5 KB on every CPU at 16 bits -- ranks first);
 3. ``examples/fuser.toml`` = the sweep's ``recommended.toml`` with a header
-   saying how it was made and what the pick costs on the Cortex-M4.
+   saying how it was made, what the pick costs on the Cortex-M4 and its
+   goals, PASS / MISS (a warning on stderr if the pick misses one: then no
+   configuration of the grid meets them all).
 
 Run:  .venv/bin/python scripts/make_example.py [--work build/example] [--check]
 (several minutes: the fit dominates). ``--check`` writes nothing into
@@ -60,6 +64,7 @@ def header(pick: dict, modes) -> list[str]:
     cost = (f"{CPU}: {pick['instr_per_step']:.0f} instructions/step in range, {ins} worst case "
             f"(saturating path included), flash {pick.get('flash_linked')} B, state RAM "
             f"{pick.get('state_bytes')} B" if ins is not None else f"{CPU}: not measured")
+    goals = [f"  goal {g}" for g in (pick.get("goals") or "").split("; ") if g]
     return [
         "Laser-printer fuser unit (public): fuser roller heated by a 750 W halogen lamp,",
         "pressure roller, thermistor on the roller surface. Temperatures in degC,",
@@ -75,6 +80,7 @@ def header(pick: dict, modes) -> list[str]:
         f"Sweep pick: {pick['realization']}, {pick['coef_bits']}-bit coefficients, {pick['state_bits']}-bit "
         f"states (speed {pick['speed']:g});",
         f"  {cost};",
+        *goals,
         f"  worst-case RMS {pick['rms_worst_c']:.3g} degC on the sweep's simulated sets.",
         "Mode ids: " + ", ".join(f"{k} {m}" for k, m in enumerate(modes)) + ". fit's own header follows.",
         "",
@@ -109,6 +115,10 @@ def main() -> int:
     ap.add_argument("--check", action="store_true", help="compare with the committed file, write nothing")
     args = ap.parse_args()
     text = make(Path(args.work))
+    pick = json.loads((Path(args.work).absolute() / "sweep" / "results.json").read_text())["recommendation"]
+    missed = [g for g in (pick["config"].get("goals") or "").split("; ") if g.startswith("MISS")]
+    for g in missed:     # the sweep ranks goal-meeting configurations first: none on the grid meets them
+        print(f"make_example: WARNING: the sweep's pick misses a target goal: {g}", file=sys.stderr)
     old = EXAMPLE.read_text(encoding="utf-8") if EXAMPLE.is_file() else ""
     if args.check:
         if text == old:

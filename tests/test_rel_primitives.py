@@ -257,6 +257,30 @@ def test_row_finish_form_b(crt, data, w, s):
     assert cnt[0] == clamped
 
 
+@SETTINGS
+@given(y=I32, off=I32, c0=edge(0, 0xFFFFFFFF))
+def test_sub_sat32(crt, y, off, c0):
+    """pd_sub_sat32(y, off) == sat32(y - off) (the contract's pd_sat of the
+    int64 difference, apytypes SAT), clamps counted, the counter stopping
+    at UINT32_MAX."""
+    need("pd_sub_sat32")
+    ffi, lib = crt
+    cnt = ffi.new("uint32_t *", c0)
+    r, clamped = o_sat(y - off, 32)
+    assert lib.pd_sub_sat32(y, off, cnt) == r
+    assert cnt[0] == min(c0 + clamped, 0xFFFFFFFF)
+
+
+@SETTINGS
+@given(c0=edge(0, 0xFFFFFFFF), k=st.integers(0, 64))
+def test_count_add_is_k_saturating_increments(crt, c0, k):
+    need("pd_count_add")
+    ffi, lib = crt
+    cnt = ffi.new("uint32_t *", c0)
+    lib.pd_count_add(cnt, k)
+    assert cnt[0] == min(c0 + k, 0xFFFFFFFF)
+
+
 def test_counter_stops_at_uint32_max(crt):
     ffi, lib = crt
     cnt = ffi.new("uint32_t *", 0xFFFFFFFF)

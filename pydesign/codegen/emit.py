@@ -318,9 +318,19 @@ def canonicalize(result) -> dict:
                   "init": r["init"], "init_split": r["init_split"], "W": r["W"], "xa32": r["xa32"],
                   "wide16": bool(r["fast"] and not r["split"] and r["terms"] and q.coef_width <= 16),
                   "terms": [{"k": kk, "j": j} for kk, j in r["terms"]],
+                  "t0": r["terms"][0][0] if r["terms"] else 0, "t1": r["terms"][-1][0] + 1 if r["terms"] else 0,
                   "layout": " ".join(op_names[j] for _, j in r["terms"]) or "(none)"}
                  for r in plan["rows"]]
-    split_ops = sorted({t["j"] for r in step_rows if r["split"] for t in r["terms"]})
+    # ARMv6-M: the operands split into 16-bit halves (the rows of the split
+    # block: split rows, and with 16-bit coefficients the uint64 "wide16" ones,
+    # which loop over an operand-index table, _op, into the halves array)
+    split_ops = sorted({t["j"] for r in step_rows if r["split"] or r["wide16"] for t in r["terms"]})
+    slot = {j: 2 * i for i, j in enumerate(split_ops)}
+    op_table = [0] * plan["n_coef"]
+    for r in step_rows:
+        if (r["split"] or r["wide16"]) and q.coef_width <= 16:
+            for t in r["terms"]:
+                op_table[t["k"]] = slot[t["j"]]
     delta_ops = {r["index"] for r in step_rows} if q.realization == "delta" else set()
     used_ops = sorted({t["j"] for r in step_rows for t in r["terms"]} | delta_ops)
 
@@ -366,6 +376,10 @@ def canonicalize(result) -> dict:
         "any_xa32": any(r["split"] and r["xa32"] for r in step_rows),
         "c_after_split": any(r["terms"] and not r["split"] for r in step_rows),
         "any_split": bool(split_ops), "split32": q.coef_width > 16, "uniform_shift": all(r["fast"] for r in step_rows),
+        "any_split16": any(r["split"] for r in step_rows), "any_wide16": any(r["wide16"] for r in step_rows),
+        "op_table": [f"{v}u" for v in op_table] or ["0u"],
+        "op_type": "uint8_t" if 2 * len(split_ops) <= 256 else "uint16_t",
+        "split_layout": " ".join(op_names[j] for j in split_ops),
         "mac": "pd_mac16" if q.coef_width <= 16 else "pd_mac", "mul": "pd_mul16" if q.coef_width <= 16 else "pd_mul",
         "test": {"steps": len(vm), "y0": c_int(y0), "modes": [str(int(k)) for k in vm],
                  "u": [[c_int(v) for v in row] for row in vu] if nu else [["0"] for _ in vm],

@@ -68,6 +68,9 @@ def cli_sweep(args) -> int:
                     f"flash {c.get('flash_linked')} B, state RAM {c.get('state_bytes')} B")
         con.print(f"recommendation: {_cfg_text(c)}: worst-case RMS {c['rms_worst_c']:.3g} degC "
                   f"<= target {grid.target_rms:g}{cost}", soft_wrap=True)
+        for g in (c.get("goals") or "").split("; "):
+            if g:
+                con.print(f"goal        : {g}", soft_wrap=True, markup=False)
         con.print(f"generate it : pydesign generate {out}/recommended.toml --out <dir>", soft_wrap=True,
                   markup=False)
         for line in rec.get("error_budget", []):

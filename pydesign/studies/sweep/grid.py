@@ -29,7 +29,7 @@ FIELDS = (
     "ff_rms_c", "ff_max_c", "roundoff_pred_c", "roundoff_pred_worst_mode_c", "roundoff_meas_c",
     "roundoff_ratio", "dither", "noise_gain", "log_rms_c", "log_max_c", "log_ff_max_c",
     "code_bytes", "instr_per_step", "instr_max", "cycles_max", "flash_linked", "state_bytes",
-    "adversarial_c",
+    "adversarial_c", "macs", "flash_m0plus", "flash_m3", "flash_m4", "goals_met", "goals",
 )
 
 

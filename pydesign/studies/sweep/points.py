@@ -426,9 +426,13 @@ def check_cpu(cpu: str) -> str:
 
 
 def _target_costs(ok, rows, cpu: str) -> None:
-    """Flash bytes (text + rodata, libgcc helpers linked in) and mean
-    instructions per step (500 emulated in-range steps) on ``cpu``
-    (``pydesign.verify.target``). A point whose C does not cross-build keeps
+    """Flash bytes (text + rodata, libgcc helpers linked in), mean and
+    worst-case instructions per step (500 emulated in-range steps and the
+    saturating path) on ``cpu`` (``pydesign.verify.target``), and the
+    project goals those figures can show (``target.point_goals``: the M4
+    instruction bound; for 16-bit coefficients the flash goal on every
+    fixed-point CPU, cross-built for each; on the M0+ fixed vs double),
+    PASS/MISS in ``goals``. A point whose C does not cross-build keeps
     empty cost columns (its row is still a result)."""
     import tempfile
 
@@ -443,6 +447,12 @@ def _target_costs(ok, rows, cpu: str) -> None:
             emit.write(res, out, allow_uncertified=True)
             try:
                 tb = target.build(out, cpu, work_dir=Path(tmp) / "tgt")
+                flash = {}
+                if int(res.quantized.coef_width) <= 16:     # the flash goal: every CPU
+                    for other in target.FIXED_CPUS:
+                        ob = tb if other == cpu else target.build(out, other, work_dir=Path(tmp) / other,
+                                                                   harness=False)
+                        flash[other] = int(target.size_report(ob, measure_stack=False).flash_linked)
             except DesignError:
                 continue
             size = target.size_report(tb, measure_stack=False)
@@ -452,13 +462,39 @@ def _target_costs(ok, rows, cpu: str) -> None:
             pil = target.PilObserver(tb)
             cost = pil.step_cost(y0, modes, u, y).summary()
             sat = pil.step_cost(*target.saturating_trajectory(art)).summary()
+            worst = int(max(cost["max"], sat["max"]))
+            macs = int(target.macs_per_step(art)["max"])
+            vs_double = _m0_vs_double(res, worst, Path(tmp)) if cpu == "cortex-m0plus" else None
+            goals = target.point_goals(cpu, int(res.quantized.coef_width), macs, worst, flash, vs_double)
             by_point[pid] = {"code_bytes": int(size.flash), "instr_per_step": float(cost["mean"]),
-                             "instr_max": int(max(cost["max"], sat["max"])),
+                             "instr_max": worst,
                              "cycles_max": int(max(cost["cycles_max"], sat["cycles_max"])),
-                             "flash_linked": int(size.flash_linked), "state_bytes": size.state_size}
+                             "flash_linked": int(size.flash_linked), "state_bytes": size.state_size,
+                             "macs": macs, **{f"flash_{k.replace('cortex-', '')}": flash.get(k)
+                                              for k in target.FIXED_CPUS},
+                             "goals_met": all(g["ok"] for g in goals),
+                             "goals": "; ".join(f"{'PASS' if g['ok'] else 'MISS'} {g['text']}" for g in goals)}
     for row in rows:
         c = by_point.get(row["point"])
         if c:
             row.update(c)
+
+
+def _m0_vs_double(res, fixed_worst: int, tmp: Path) -> float | None:
+    """Cortex-M0+ fixed (worst case) / double (mean) instructions per step:
+    the straightforward double build of the same design (``emit`` backend
+    "double", soft-float), emulated on the cost trajectory (None if it does
+    not build)."""
+    from ...codegen import emit
+    from ...verify import target
+
+    try:
+        d = emit.write(res, tmp / "double", allow_uncertified=True, backend="double")
+        tb = target.build(d, "cortex-m0plus", work_dir=tmp / "tgt_double")
+    except DesignError:
+        return None
+    pil = target.PilObserver(tb)
+    c = pil.step_cost(*target.cost_trajectory(tb.artifact, 300, real=pil.dtype.type)).summary()
+    return fixed_worst / c["mean"]
 
 

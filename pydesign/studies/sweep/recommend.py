@@ -39,20 +39,26 @@ def configs(rows: list) -> list[dict]:
                     "overflow_count": sum(r["overflow_count"] or 0 for r in rs),
                     "instr_per_step": rs[0].get("instr_per_step"),
                     **{k: rs[0].get(k) for k in ("instr_max", "cycles_max", "flash_linked", "state_bytes",
-                                                   "error_bound_c", "adversarial_c")},
+                                                   "error_bound_c", "adversarial_c", "macs", "flash_m0plus",
+                                                   "flash_m3", "flash_m4", "goals_met", "goals")},
                     "point": rs[0]["point"]})
     return out
 
 
 def cost_key(c: dict) -> tuple:
-    """Cheapest first: worst-case instructions per step (in-range and
-    saturating paths, when measured on a CPU), flash, then coefficient bits (flash, multiply width), state bits (RAM, arithmetic
-    width), ADC bits (hardware), shift before delta (one add per row less)."""
+    """Cheapest first: a configuration that meets the project's target
+    goals (``goals_met``, measured with ``--cpu``: the Cortex-M4
+    instruction bound, flash <= 1.5 KB on every CPU for 16-bit
+    coefficients, M0+ vs double) before one that misses one; then
+    worst-case instructions per step (in-range and saturating paths, when
+    measured on a CPU), flash, coefficient bits (flash, multiply width),
+    state bits (RAM, arithmetic width), ADC bits (hardware), shift before
+    delta (one add per row less)."""
     ins = c.get("instr_max") if c.get("instr_max") is not None else c.get("instr_per_step")
     adc = c["adc_bits"] if c["adc_bits"] else 64  # "no ADC" = ideal, the most expensive
     fl = c.get("flash_linked")
-    return (ins if ins is not None else math.inf, fl if fl is not None else 0, c["coef_bits"], c["state_bits"], adc,
-            c["realization"] == "delta")
+    return (c.get("goals_met") is False, ins if ins is not None else math.inf, fl if fl is not None else 0,
+            c["coef_bits"], c["state_bits"], adc, c["realization"] == "delta")
 
 
 def meets(c: dict, target: float) -> bool:
@@ -94,7 +100,8 @@ def recommend(rows: list, grid: Grid) -> dict:
                            f"{cb}-bit coefficients: no usable result")
     sp = sorted({c["speed"] for c in good if (c["coef_bits"], c["state_bits"], c["adc_bits"], c["realization"]) ==
                  (rec["coef_bits"], rec["state_bits"], rec["adc_bits"], rec["realization"])})
-    rule = ("fewest instructions per step on " + str(grid.cpu) + ", then coefficient bits, state bits, ADC bits"
+    rule = ("meeting the target goals first, then fewest instructions per step on " + str(grid.cpu)
+            + ", flash, coefficient bits, state bits, ADC bits"
             if rec.get("instr_per_step") is not None else
             "fewest coefficient bits, then state bits, then ADC bits")
     out["why"] = (f"cheapest configuration ({rule}) "
@@ -103,6 +110,12 @@ def recommend(rows: list, grid: Grid) -> dict:
                   f"speeds meeting the target with this word length: {', '.join(f'{s:g}' for s in sp)}; "
                   f"the lowest worst-case RMS among them is speed {rec['speed']:g}")
     out["cheaper"] = reasons
+    if rec.get("goals"):
+        n_ok = sum(1 for c in good if c.get("goals_met"))
+        out["goals"] = (f"Target goals on {grid.cpu}: {rec['goals']}" + (
+            f" ({n_ok} of the {len(good)} configurations meeting the RMS target meet every goal)"
+            if rec.get("goals_met") else
+            f" -- none of the {len(good)} configurations meeting the RMS target meets every goal"))
     out["error_budget"] = error_budget(rows, rec)
     return out
 

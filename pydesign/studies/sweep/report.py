@@ -42,12 +42,14 @@ def _toml_table(name: str, d: dict) -> list[str]:
     return out
 
 
-def recommended_toml(spec_text: str, spec_name: str, config: dict) -> str:
+def recommended_toml(spec_text: str, spec_name: str, config: dict, cpu: str | None = None) -> str:
     """The design file of a sweep's pick: the swept file with its
     ``[region]`` scaled by the pick's speed and its ``[fixed_point]``
     word lengths and realization replaced (every other line kept); the
     result is re-parsed and checked to hold exactly those values, so
-    ``pydesign generate`` accepts it as is."""
+    ``pydesign generate`` accepts it as is. With ``cpu`` (the sweep's
+    ``--cpu``) the comments state the pick's measured cost and its target
+    goals, PASS / MISS."""
     from ...core import spec as _spec
 
     spec = _spec.parse(spec_text, spec_name)
@@ -66,9 +68,14 @@ def recommended_toml(spec_text: str, spec_name: str, config: dict) -> str:
     while keep and not keep[-1].strip():
         keep.pop()
     adc = f", {config['adc_bits']}-bit ADC" if config.get("adc_bits") else ""
+    cost = []
+    if cpu and config.get("instr_max") is not None:
+        cost.append(f"# {cpu}: {config['instr_max']} instructions/step worst case (in-range and saturating "
+                    f"paths), flash {config.get('flash_linked')} B linked, state RAM {config.get('state_bytes')} B")
+        cost += [f"# goal {g}" for g in (config.get("goals") or "").split("; ") if g]
     text = "\n".join(keep + [
         "", f"# pydesign sweep pick: speed {config['speed']:g} (region scaled), {config['realization']}, "
-        f"{config['coef_bits']}-bit coefficients, {config['state_bits']}-bit states{adc}",
+        f"{config['coef_bits']}-bit coefficients, {config['state_bits']}-bit states{adc}", *cost,
         *_toml_table("region", region), "", *_toml_table("fixed_point", fp)]) + "\n"
     got = _spec.parse(text, "recommended.toml")
     if got.region.model_dump() != region or got.fixed_point.model_dump() != fp:
@@ -88,7 +95,7 @@ def write_outputs(res: SweepResult, out_dir) -> Path:
         raise DesignError(f"{out} exists and is not a sweep output folder; refusing to replace it")
     html_text = build_report(res)               # every failure happens before any disk write
     rec = (res.recommendation or {}).get("config")
-    rec_text = recommended_toml(res.spec_text, res.spec_name, rec) if rec else None
+    rec_text = recommended_toml(res.spec_text, res.spec_name, rec, res.grid.cpu) if rec else None
     with atomic_dir(out) as tmp:
         if rec_text is not None:
             (tmp / "recommended.toml").write_text(rec_text, encoding="utf-8")
@@ -213,6 +220,8 @@ def build_report(res: SweepResult) -> str:
         rep.text(f"Cheapest configuration meeting RMS <= {g.target_rms:g} degC: {_cfg_text(cfg)} "
                  f"(worst-case RMS {cfg['rms_worst_c']:.3g} degC over the noise levels).", cls="good")
         rep.text("Why: " + rec["why"] + ".")
+        if rec.get("goals"):
+            rep.text(rec["goals"] + ".", cls="good" if cfg.get("goals_met") else "bad")
         for line in rec.get("cheaper", []):
             rep.text("Cheaper: " + line + ".")
     else:

@@ -21,10 +21,11 @@ from .cycles import insn_cycles
 from .elf import Elf, SizeReport, externals, size_report
 from .emulator import Emulator, StepCost
 from .pil import PilObserver, cost_trajectory, macs_per_step, pil_check, saturating_trajectory
-from .target_report import cli_target_report, cost_figures, report
+from .target_report import (GOAL_FLASH, GOAL_M0_VS_DOUBLE, cli_target_report, cost_figures, m4_goal, point_goals,
+                            report)
 
-__all__ = ["CPUS", "FIXED_CPUS", "SOFT_FLOAT_RE", "Cpu", "Elf", "Emulator", "PilObserver",
-           "SizeReport", "StepCost", "TargetBuild", "build", "cli_target_report", "cost_figures",
+__all__ = ["CPUS", "FIXED_CPUS", "GOAL_FLASH", "GOAL_M0_VS_DOUBLE", "SOFT_FLOAT_RE", "Cpu", "Elf", "Emulator",
+           "PilObserver", "SizeReport", "StepCost", "TargetBuild", "build", "cli_target_report", "cost_figures",
            "cost_trajectory", "cross_flags", "emulator_missing", "externals", "get_cpu", "insn_cycles",
-           "macs_per_step", "pil_check", "report", "saturating_trajectory", "size_report",
+           "macs_per_step", "m4_goal", "pil_check", "point_goals", "report", "saturating_trajectory", "size_report",
            "toolchain_missing"]

@@ -20,6 +20,37 @@ def m4_goal(macs: int) -> float:
     return 1.3 * 3 * macs + 30
 
 
+def point_goals(cpu: str, coef_bits: int, macs: int | None, instr_worst: int | None,
+                flash_by_cpu: dict | None = None, m0_vs_double: float | None = None) -> list[dict]:
+    """The project goals that the measured figures of one configuration can
+    show (issue 12 item 6), each ``{"goal", "ok", "text"}``:
+
+    * ``m4_instr`` (``cpu`` a Cortex-M4): worst-case instructions per step
+      (in-range and saturating paths) <= :func:`m4_goal` of the largest
+      per-mode MAC count;
+    * ``flash`` (16-bit coefficients): linked flash <= :data:`GOAL_FLASH` on
+      every CPU of ``flash_by_cpu`` ({cpu name: bytes});
+    * ``m0_double`` (when measured): M0+ fixed / double instructions <=
+      :data:`GOAL_M0_VS_DOUBLE`.
+
+    Goals whose figures are missing (None) are left out."""
+    out = []
+    if cpu.startswith("cortex-m4") and macs is not None and instr_worst is not None:
+        b = m4_goal(macs)
+        out.append({"goal": "m4_instr", "ok": bool(instr_worst <= b),
+                    "text": f"Cortex-M4 instr/step {instr_worst} <= 1.3 x 3 x {macs} MACs + 30 = {b:.1f} "
+                            "(worst of in-range and saturating)"})
+    if coef_bits <= 16 and flash_by_cpu:
+        worst = max(flash_by_cpu, key=flash_by_cpu.get)
+        each = ", ".join(f"{k.replace('cortex-', '')} {v}" for k, v in flash_by_cpu.items())
+        out.append({"goal": "flash", "ok": bool(flash_by_cpu[worst] <= GOAL_FLASH),
+                    "text": f"flash <= {GOAL_FLASH} B linked on every CPU (16-bit observer): {each} B"})
+    if m0_vs_double is not None:
+        out.append({"goal": "m0_double", "ok": bool(m0_vs_double <= GOAL_M0_VS_DOUBLE),
+                    "text": f"Cortex-M0+ fixed / double instructions {m0_vs_double:.3f} <= {GOAL_M0_VS_DOUBLE}"})
+    return out
+
+
 def stack_note(static: int | None, measured: int | None) -> str:
     """How the emulated stack figure relates to ``-fstack-usage``: the
     emulation counts the bytes one step really WRITES below the caller's
@@ -83,10 +114,8 @@ def goal_lines(tb, rep, worst: int) -> list[str]:
     goal(not rep.soft_float, "no soft-float calls")
     if tb.backend == "fixed":
         mac = macs_per_step(tb.artifact)
-        if tb.cpu.name.startswith("cortex-m4"):
-            b = m4_goal(mac["max"])
-            goal(worst <= b, f"Cortex-M4 instr/step {worst} <= 1.3 x 3 x {mac['max']} MACs + 30 = {b:.1f} "
-                             "(worst of in-range and saturating)")
+        for g in point_goals(tb.cpu.name, int(tb.artifact.coef_width), mac["max"], worst):
+            goal(g["ok"], g["text"])
         if int(tb.artifact.coef_width) <= 16:
             goal(rep.flash_linked <= GOAL_FLASH, f"flash {rep.flash_linked} B (linked) <= {GOAL_FLASH} B "
                                                  "(16-bit observer)")
