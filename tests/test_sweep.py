@@ -403,6 +403,28 @@ def test_sweep_cpu_measures_flash_and_instructions(tmp_path):
     assert rows[16]["instr_per_step"] < rows[32]["instr_per_step"]
     assert "instructions per step on cortex-m0plus" in doc["recommendation"]["why"]
     assert doc["recommendation"]["config"]["coef_bits"] == 16
+    # the target goals (issue 12 item 6): flash on every CPU at 16 bits, M0+ vs double; stated in the files
+    g16 = rows[16]["goals"]
+    assert "flash <= 1536 B linked on every CPU" in g16 and "m0plus" in g16 and "m3" in g16 and "m4" in g16
+    assert "Cortex-M0+ fixed / double instructions" in g16 and rows[16]["goals_met"] is True, g16
+    assert all(rows[16][f"flash_{c}"] > 300 for c in ("m0plus", "m3", "m4"))
+    assert rows[32]["flash_m3"] is None and "flash" not in rows[32]["goals"]
+    assert "Target goals on cortex-m0plus: PASS" in doc["recommendation"]["goals"]
+    assert "# goal PASS flash <= 1536 B" in (out / "recommended.toml").read_text()
+
+
+def test_goal_meeting_configuration_ranks_before_a_cheaper_miss():
+    """cost_key: a configuration meeting every measured target goal comes
+    before one with fewer instructions that misses a goal; without goals
+    (no --cpu) the cost order alone decides."""
+    from pydesign.studies.sweep.recommend import cost_key
+
+    base = {"adc_bits": 12, "realization": "shift", "coef_bits": 16, "state_bits": 32, "flash_linked": 1000}
+    miss = dict(base, instr_max=120, goals_met=False)
+    meet = dict(base, instr_max=150, goals_met=True, coef_bits=32)
+    assert sorted([miss, meet], key=cost_key)[0] is meet
+    a, b = dict(base, instr_max=120), dict(base, instr_max=150)
+    assert sorted([b, a], key=cost_key)[0] is a
     html = (out / "report.html").read_text()
     assert "instructions per step (cortex-m0plus)" in html or "Error vs instructions per step" in html
 
