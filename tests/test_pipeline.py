@@ -29,12 +29,15 @@ def schedule(rng, n_steps, n_modes, dwell=(20, 400)):
 
 def controlled_run(r, rng, n_steps, amb=24.0, setpoint=180.0):
     """Plant under an on/off lamp controller (keeps y in the declared range),
-    from ambient; absolute temperatures [degC]."""
+    from ambient; absolute temperatures [degC]; the reading carries the
+    model's sensor offset (``[sensor] offset``, 0 if none), which the
+    observer subtracts."""
     s = r.sampled
+    off = float(r.model.sensor_offset)
     modes = schedule(rng, n_steps, r.model.n_modes)
     run = _plant.run(s.Phi, s.Gamma, modes, np.zeros(s.Phi.shape[1]), c=s.C[0],
                      policy=lambda k, x, y: [750.0 if y + amb < setpoint else 0.0])
-    return modes, run.u, run.y + amb, np.full(n_steps, amb), run.x + amb
+    return modes, run.u, run.y + amb + off, np.full(n_steps, amb), run.x + amb
 
 
 @pytest.fixture(scope="module")

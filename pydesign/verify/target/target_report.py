@@ -63,7 +63,8 @@ def stack_note(static: int | None, measured: int | None) -> str:
     if measured < static:
         return (f"consistent: emulated {static - measured} B below the static frame (reserved slots "
                 "not written on the measured path)")
-    return f"emulated exceeds the static frame by {measured - static} B: callees' frames (libgcc helpers)"
+    return (f"emulated exceeds the static frame by {measured - static} B: callees' frames (libgcc helpers, "
+            "the ARMv6-M row loop)")
 
 
 def report(out_dir, cpu: str, work_dir=None, pil_steps: int = 0, cost_steps: int = 300) -> list[str]:
