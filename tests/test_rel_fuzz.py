@@ -61,6 +61,7 @@ def oracle_header(doc: dict) -> str:
         f"#define OR_DELTA {1 if q.get('realization') == 'delta' else 0}",
         f"#define OR_AMB_RUNTIME {1 if q['ambient_runtime'] else 0}",
         f"#define OR_AMB_CONST ((int32_t){int(q['ambient_const'])})",
+        f"#define OR_YOFF ((int64_t){int(q.get('y_offset') or 0)})",   # [sensor] offset, Q(f_T)
         f"static const int64_t or_coef[OR_M][OR_N][OR_NV] = {{{', '.join(rows)}}};",
         f"static const int or_shift[OR_M][OR_N] = {{{', '.join(shifts)}}};",
         f"static const int or_fx[OR_N] = {{{', '.join(str(int(f)) for f in q['f_x'])}}};",

@@ -80,6 +80,7 @@ static void or_init(or_state_t *o, int32_t y0)
 {
     int j;
     o->sat = 0u;
+    y0 = or_sat((i128)y0 - OR_YOFF, 32, &o->sat);     /* the sensor offset: sat32(y - offset) */
     for (j = 0; j < OR_N; ++j) {
         o->x[j] = or_requantize(y0, OR_FT, or_fx[j], OR_W, &o->sat);
     }
@@ -95,7 +96,7 @@ static void or_step(or_state_t *o, int mode, const int32_t *u, int32_t y)
     for (j = 0; j < OR_NH; ++j) {
         v[OR_N + j] = u[j];
     }
-    v[OR_N + OR_NH] = y;
+    v[OR_N + OR_NH] = or_sat((i128)y - OR_YOFF, 32, &o->sat);
     v[OR_N + OR_NH + 1] = OR_AMB_RUNTIME ? u[OR_NH] : OR_AMB_CONST;
     for (i = 0; i < OR_N; ++i) {
         const int s = or_shift[mode][i];
