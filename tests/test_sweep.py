@@ -411,6 +411,8 @@ def test_sweep_cpu_measures_flash_and_instructions(tmp_path):
     assert rows[32]["flash_m3"] is None and "flash" not in rows[32]["goals"]
     assert "Target goals on cortex-m0plus: PASS" in doc["recommendation"]["goals"]
     assert "# goal PASS flash <= 1536 B" in (out / "recommended.toml").read_text()
+    html = (out / "report.html").read_text()
+    assert "instructions per step (cortex-m0plus)" in html or "Error vs instructions per step" in html
 
 
 def test_goal_meeting_configuration_ranks_before_a_cheaper_miss():
@@ -425,8 +427,6 @@ def test_goal_meeting_configuration_ranks_before_a_cheaper_miss():
     assert sorted([miss, meet], key=cost_key)[0] is meet
     a, b = dict(base, instr_max=120), dict(base, instr_max=150)
     assert sorted([b, a], key=cost_key)[0] is a
-    html = (out / "report.html").read_text()
-    assert "instructions per step (cortex-m0plus)" in html or "Error vs instructions per step" in html
 
 
 @pytest.mark.parametrize("cpu,needle", [("cortex-a53", "unknown CPU"), ("cortex-m4f", "fixed-point build")])
