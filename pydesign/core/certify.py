@@ -287,12 +287,13 @@ def _error_system_bounds(q, box, rho_hat: float, adversarial: bool):
     adv = float("nan")
     if adversarial:
         try:
-            adv = errbound.adversarial(q, None, es).value
+            memo = {}          # the second search repeats the first one's start exactly: evaluated once
+            adv = errbound.adversarial(q, None, es, memo=memo).value
             # more search effort only where the bound is not yet within 4x
             # of what the search reached (issue 12's goal): mode sequences
             # from every constant mode and a random one (~3x the cost)
             if q.n_modes > 1 and np.isfinite(sw[0]) and sw[0] > 4 * adv:
-                adv = max(adv, errbound.adversarial(q, None, es, starts=q.n_modes).value)
+                adv = max(adv, errbound.adversarial(q, None, es, starts=q.n_modes, memo=memo).value)
         except (ValueError, np.linalg.LinAlgError):
             pass
     return mode_err, sw, adv

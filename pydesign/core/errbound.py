@@ -80,19 +80,41 @@ def error_system(q, lo: np.ndarray, hi: np.ndarray, y_lo: float, y_hi: float) ->
 
 def _contraction(A: np.ndarray) -> tuple[np.ndarray, float] | None:
     """A verified quadratic contraction ``||A z||_Q <= rho ||z||_Q`` of one
-    mode (Q from the discrete Lyapunov equation, rho by ``eigh``)."""
+    mode. ``Q`` solves the discrete Lyapunov equation of ``A / r`` for an
+    ``r`` between the spectral radius ``r0`` and 1, so ``A' Q A = r^2 (Q -
+    I) < r^2 Q`` and the tail decays at about the true rate (``Q`` from
+    ``A`` itself gives ``rho = sqrt(1 - 1 / lambda_max(Q))``, within 1e-13
+    of 1 when the mode is badly conditioned); of a few such ``r``, the one
+    with the smallest ``sqrt(cond Q) / (1 - rho)`` (what the tail bound of
+    :func:`mode_l1` scales with). ``Q > 0`` by ``eigvalsh``, ``rho`` by
+    ``eigh`` (the generalized problem ``A' Q A v = rho^2 Q v``)."""
     from scipy.linalg import eigh, solve_discrete_lyapunov
 
     n2 = A.shape[0]
     try:
-        Q = solve_discrete_lyapunov(A.T, np.eye(n2))
-        Q = (Q + Q.T) / 2
-        if np.linalg.eigvalsh(Q).min() <= 0:
-            return None
-        rho = float(np.sqrt(max(0.0, eigh(A.T @ Q @ A, Q, eigvals_only=True)[-1])))
-    except (np.linalg.LinAlgError, ValueError):
+        r0 = float(np.max(np.abs(np.linalg.eigvals(A))))
+    except np.linalg.LinAlgError:
         return None
-    return (Q, rho) if rho < 1 else None
+    if not r0 < 1:
+        return None
+    best = None
+    for f in (0.2, 0.5, 0.8, None):      # None: Q from A itself (the former choice)
+        try:
+            Ar = A if f is None else A / (r0 + (1.0 - r0) * f)
+            Q = solve_discrete_lyapunov(Ar.T, np.eye(n2))
+            Q = (Q + Q.T) / 2
+            ev = np.linalg.eigvalsh(Q)
+            if not ev[0] > 0:
+                continue
+            rho = float(np.sqrt(max(0.0, eigh(A.T @ Q @ A, Q, eigvals_only=True)[-1])))
+        except (np.linalg.LinAlgError, ValueError):
+            continue
+        if not rho < 1:
+            continue
+        cost = float(np.sqrt(ev[-1] / ev[0])) / (1.0 - rho)
+        if best is None or cost < best[0]:
+            best = (cost, Q, rho)
+    return None if best is None else (best[1], best[2])
 
 
 def mode_l1(es: ErrorSystem, k: int, rows: np.ndarray, rel_tol: float = 1e-6,
@@ -114,30 +136,43 @@ def mode_l1(es: ErrorSystem, k: int, rows: np.ndarray, rel_tol: float = 1e-6,
     z0 = max(np.linalg.norm(Rc @ (y * es.s0)) for y in (es.y_lo, es.y_hi)) + \
         float(np.sqrt(es.e0 @ np.abs(Q[es.n:, es.n:]) @ es.e0))
     tail_gain = beta / (1 - rho) + z0
-    Bk = 64
-    pows = [np.eye(A.shape[0])]
+    n2 = A.shape[0]
+    # Block length: 64 steps, or up to 1024 when the mode decays slowly
+    # (the steps needed grow like 1 / (1 - rho); one GEMM per block).
+    # (a few MB of stacked products at most)
+    d = B.shape[1]
+    cap = max(64, 2 ** int(np.log2(max(1, 2 ** 22 // (n2 * max(n2, d))))))
+    Bk = int(min(1024, cap, max(64, 2 ** np.ceil(np.log2(max(1.0, 0.02 / max(1.0 - rho, 1e-300)))))))
+    pows = [np.eye(n2)]
     for _ in range(Bk - 1):
         pows.append(pows[-1] @ A)
     pows, AB = np.array(pows), pows[-1] @ A
+    # per block, for the costates c (K, 2n) at its start: c' A^b B (the
+    # inputs), c' A^b s0 (the start) and c' A^b on the init-error columns,
+    # each one GEMM of c with the stacked products
+    PB = np.transpose(pows @ B, (1, 0, 2)).reshape(n2, Bk * d)
+    PS = (pows @ es.s0).T                                          # (2n, Bk)
+    nz = np.flatnonzero(es.e0 > 0)
+    PE = np.transpose(pows[:, :, es.n + nz], (1, 0, 2)).reshape(n2, Bk * len(nz))
     R = np.asarray(rows, float)
     K = len(R)
     best = np.full((2, K), -np.inf)               # [+r, -r]
     cum = np.zeros((2, K))
-    zero = np.zeros((2, 1, K))
     Ct, steps = R.copy(), 0
     while True:
-        blk = np.einsum("in,bnm->bim", Ct, pows)      # (Bk, K, 2n): r' A^(t+b)
-        V = blk @ B
+        V = (Ct @ PB).reshape(K, Bk, d)
         # both signs from one evaluation: negating the costate negates these
         # products and sums exactly, and |.| does not see the sign
-        Vw, Va = V @ wc, np.abs(V) @ half
-        s0 = blk @ es.s0
-        H = np.stack([Vw + Va, -Vw + Va])              # (2, Bk, K)
-        S = np.stack([s0, -s0])
-        H0 = np.maximum(S * es.y_lo, S * es.y_hi) + np.abs(blk[..., es.n:]) @ es.e0
-        pre = cum[:, None, :] + np.concatenate([zero, np.cumsum(H, axis=1)[:, :-1]], axis=1)
-        best = np.maximum(best, np.max(pre + H0, axis=1))
-        cum = cum + np.stack([H[0].sum(axis=0), H[1].sum(axis=0)])
+        Vw, Va = V @ wc, np.abs(V) @ half                          # (K, Bk)
+        s0 = Ct @ PS
+        E0 = np.abs((Ct @ PE).reshape(K, Bk, len(nz))) @ es.e0[nz] if len(nz) else 0.0
+        for j, (h, s) in enumerate(((Vw + Va, s0), (Va - Vw, -s0))):
+            H0 = np.maximum(s * es.y_lo, s * es.y_hi) + E0
+            cs = np.cumsum(h, axis=1)
+            # value with the horizon at step t of the block: sum of h before t, plus h0 at t
+            pre = np.concatenate([np.zeros((K, 1)), cs[:, :-1]], axis=1)
+            best[j] = np.maximum(best[j], cum[j] + np.max(pre + H0, axis=1))
+            cum[j] = cum[j] + cs[:, -1]
         Ct = Ct @ AB
         steps += Bk
         if not np.all(np.isfinite(Ct)):
@@ -336,14 +371,37 @@ class Adversarial:
 
 
 def _costates(AT, sig, c_end):
+    """Costates ``C[t] = A_{sig_t}' C[t + 1]`` (N + 1, 2n) backwards from
+    ``C[N] = c_end``. Along a run of one mode they go up to 64 steps at a
+    time (one product of ``C[t + 1]`` with the stacked powers of ``A_k'``;
+    the same values up to rounding); short runs step by step."""
     N = len(sig)
     C = np.empty((N + 1, len(c_end)))
     C[N] = c_end
+    sig = np.asarray(sig, dtype=np.int64)
+    L, n2 = 64, len(c_end)
     ATk = [AT[k] for k in range(len(AT))]       # the same (transposed) views, indexed once
+    pows = {}
+    cut = np.concatenate([[0], np.flatnonzero(np.diff(sig)) + 1, [N]]).tolist()
     c = C[N]
-    for t, k in zip(range(N - 1, -1, -1), np.asarray(sig)[::-1].tolist()):
-        c = ATk[k] @ c
-        C[t] = c
+    for a, b in zip(cut[-2::-1], cut[:0:-1]):   # runs [a, b) of one mode, last first
+        k = int(sig[a])
+        t = b
+        if b - a >= 8:
+            if k not in pows:
+                P = [ATk[k]]
+                for _ in range(L - 1):
+                    P.append(P[-1] @ ATk[k])
+                pows[k] = np.array(P).reshape(L * n2, n2)     # (A_k')^j, j = 1..L
+            while t - a >= 8:
+                s = min(L, t - a)
+                C[t - s:t] = (pows[k][:s * n2] @ C[t]).reshape(s, n2)[::-1]
+                t -= s
+            c = C[t]
+        Ak = ATk[k]
+        for tt in range(t - 1, a - 1, -1):
+            c = Ak @ c
+            C[tt] = c
     return C
 
 
@@ -351,31 +409,36 @@ def _greedy_sweep(A, B, BT, C, z, wc, half) -> np.ndarray:
     """One Hamiltonian sweep of :func:`worst_sequence`: at each step the mode
     maximising ``(A_k z)' c + max_w (B_k' c)' w`` for the costate
     ``c = C[t + 1]``, then ``z <- A_k z + B_k w``. Everything that does not
-    depend on ``z`` (``B_k' c``, its support over the box, the bang-bang
-    input's ``B_k w``) is evaluated for all steps at once with the same
-    per-step products (same values); only ``A z`` stays sequential."""
+    depend on ``z`` (``A_k' c``, ``B_k' c``, its support over the box, the
+    bang-bang input's ``B_k w``) is evaluated for all steps at once; only
+    the state stays sequential (``z' (A_k' c)`` for the mode's value, one
+    product with the chosen ``A_k``)."""
     GC = BT[None] @ C[1:, None, :, None]                      # (N, M, d, 1): B_k' c_t
     GC = GC[..., 0]
-    gw, ga = GC @ wc, np.abs(GC) @ half                          # (N, M) each, added in the same order
+    g = GC @ wc + np.abs(GC) @ half                              # (N, M)
     Bw = (B[None] @ (wc + np.where(GC > 0, half, -half))[..., None])[..., 0]   # (N, M, 2n)
+    AT = np.transpose(A, (0, 2, 1))
+    D = (AT[None] @ C[1:, None, :, None])[..., 0]               # (N, M, 2n): A_k' c_t
+    Ak = list(A)
     new = []
-    for c, g1, g2, bw in zip(C[1:], gw, ga, Bw):          # row views: the same operands, less indexing
-        Az = A @ z
-        k = int((Az @ c + g1 + g2).argmax())
+    for Dt, gt, bw in zip(D, g, Bw):            # row views: the same operands, less indexing
+        k = int((Dt @ z + gt).argmax())
         new.append(k)
-        z = Az[k] + bw[k]
+        z = Ak[k] @ z + bw[k]
     return np.array(new, dtype=np.int64)
 
 
 def worst_sequence(es: ErrorSystem, c_end: np.ndarray, N: int, iters: int = 8, rounding: bool = False,
-                   starts: int = 1):
+                   starts: int = 1, memo: dict | None = None):
     """Mode sequence, start and inputs maximising ``c_end' z[N]`` by the
     maximum principle (every constant mode, then greedy Hamiltonian sweeps
     until no gain, from the best constant mode; see ``starts``).
     ``rounding`` False: w only (rounding at 0); True: the
     rounding as a free input in its box too (the bound's model; the
     returned ``w`` (N, d + n) then ends with the rounding wanted).
-    Returns (value, sig, y0, w)."""
+    ``memo``: a dict kept between calls on the same ``es`` (the constant
+    modes and each start's sweeps are then evaluated once: a call with more
+    ``starts`` repeats the first ones exactly). Returns (value, sig, y0, w)."""
     M = es.A.shape[0]
     d = es.B.shape[2] - (0 if rounding else es.n)
     B = es.B[:, :, :d]
@@ -390,7 +453,11 @@ def worst_sequence(es: ErrorSystem, c_end: np.ndarray, N: int, iters: int = 8, r
         y0 = es.y_hi if s > 0 else es.y_lo
         return float((V @ wc + np.abs(V) @ half).sum()) + s * y0, C, y0
 
-    const = sorted(((value(np.full(N, k))[0], k) for k in range(M)), reverse=True)
+    memo = {} if memo is None else memo
+    mkey = (rounding, N, iters, np.asarray(c_end, float).tobytes())
+    if (mkey, "const") not in memo:
+        memo[mkey, "const"] = sorted(((value(np.full(N, k))[0], k) for k in range(M)), reverse=True)
+    const = memo[mkey, "const"]
     best = (const[0][0], np.full(N, const[0][1]))
     # the sweeps stop in local optima: ``starts > 1`` also from the next
     # best constant modes and one seeded random sequence of 50-step blocks
@@ -399,16 +466,21 @@ def worst_sequence(es: ErrorSystem, c_end: np.ndarray, N: int, iters: int = 8, r
     if M > 1 and n_starts > 1:
         rng = np.random.default_rng(len(starts))
         starts.append(np.repeat(rng.integers(0, M, N // 50 + 1), 50)[:N])
-    for sig in starts:
-        cur = -np.inf
-        for _ in range(iters):
-            v, C, y0 = value(sig)
+    for i, sig in enumerate(starts):
+        skey = (mkey, "start", i, sig.tobytes())
+        if skey not in memo:             # every (value, sequence) the sweeps from this start evaluate
+            seen, cur = [], -np.inf
+            for _ in range(iters):
+                v, C, y0 = value(sig)
+                seen.append((v, sig.copy()))
+                if v <= cur + 1e-12 * abs(cur):
+                    break
+                cur = v
+                sig = _greedy_sweep(es.A, B, BT, C, y0 * es.s0, wc, half)
+            memo[skey] = seen
+        for v, sg in memo[skey]:
             if v > best[0]:
-                best = (v, sig.copy())
-            if v <= cur + 1e-12 * abs(cur):
-                break
-            cur = v
-            sig = _greedy_sweep(es.A, B, BT, C, y0 * es.s0, wc, half)
+                best = (v, sg.copy())
     v, sig = best
     _, C, y0 = value(sig)
     V = np.einsum("tnd,tn->td", B[sig], C[1:])
@@ -505,30 +577,47 @@ def steer_rounding(q, es: ErrorSystem, sig: np.ndarray, y0i: int, w: np.ndarray,
     delta = q.realization == "delta"
     smin, smax = int_range(q.state_width)
     x, _ = init_state(q, int(y0i) + int(getattr(q, "y_offset", 0)))   # init takes the reading
-    cache = {}
-    v = np.empty(coef.shape[2], dtype=np.int64)
+    # The step's accumulator splits (exact int64, any grouping) into the
+    # state part coef[k][:, :n] x and the input part, which does not depend
+    # on the state: the latter (and the rounding bias) for all steps at once.
+    vin = np.zeros((N, coef.shape[2] - n), dtype=np.int64)
+    vin[:, [c - n for c in v_cols]] = base
     if not q.ambient_runtime:
-        v[n + m + 1] = int(q.ambient_const)
-    out = np.empty((N, p), dtype=np.int64)
-    sig_l = np.asarray(sig, dtype=np.int64).tolist()
+        vin[:, m + 1] = int(q.ambient_const)
+    sig_a = np.asarray(sig, dtype=np.int64)
+    a_in = bias[sig_a]                                                          # (N, n)
+    for k in np.unique(sig_a).tolist():
+        at = sig_a == k
+        a_in[at] += vin[at] @ coef[k][:, n:].T
+    coef_x = np.ascontiguousarray(coef[:, :, :n])
+    # one candidate set per (mode, directions): ids per step
+    keys, kid = np.unique(np.column_stack([sig_a, dirs]), axis=0, return_inverse=True)
+    kid = np.asarray(kid).reshape(-1)
+    cand = []
+    for row in keys:          # candidates along the last axis (long inner loops)
+        k, so = int(row[0]), offs * row[1:]
+        cand.append((so, np.ascontiguousarray((so @ coef[k][:, v_cols].T).T), so * wlsb))   # (P, p), (n, P), (P, p)
+    # (bias - rem) * scale @ c == (bias - rem) @ (scale c): scale is a power of two
+    sc = scale[sig_a] * C[1:, n:]                                               # (N, n)
+    bias_c, mask_c = bias[:, :, None], mask[:, :, None]
+    lo_x, hi_x = np.int64(smin), np.int64(smax)
+    buf = np.empty((n, n_cand), dtype=np.int64)
+    pick = np.empty(N, dtype=np.int64)
+    sig_l, kid_l = sig_a.tolist(), kid.tolist()
     for t in range(N):
         k = sig_l[t]
-        key = (k, tuple(dirs[t].tolist()))
-        if key not in cache:
-            so = offs * dirs[t]
-            cache[key] = (so, so @ coef[k][:, v_cols].T, so * wlsb)    # (P, p), (P, n), (P, p)
-        so, dacc, dw = cache[key]
-        v[:n] = x
-        v[v_cols] = base[t]
-        acc = coef[k] @ v + dacc                                          # (P, n), exact int64
-        rem = (acc + bias[k]) & mask[k]
-        r = (bias[k] - rem) * scale[k]                                    # rounded - exact [degC]
+        so, dacc, dw = cand[kid_l[t]]
+        a0 = coef_x[k] @ x + a_in[t]                                      # (n,) exact int64
+        np.add(dacc, a0[:, None], out=buf)                                # acc + bias, (n, P)
+        np.bitwise_and(buf, mask_c[k], out=buf)
+        np.subtract(bias_c[k], buf, out=buf)                              # rounded - exact [row LSB]
         c = C[t + 1]
-        score = r @ c[n:] + dw @ (BwT[k] @ c)
+        score = sc[t] @ buf + dw @ (BwT[k] @ c)
         b = int(np.argmax(score))
-        inc = (acc[b] + bias[k]) >> shift[k]
-        x = np.clip(x + inc if delta else inc, smin, smax)
-        out[t] = base[t] + so[b]
+        pick[t] = b
+        inc = (dacc[:, b] + a0) >> shift[k]
+        x = np.maximum(np.minimum(x + inc if delta else inc, hi_x), lo_x)
+    out = base + np.array([cand[i][0][b] for i, b in zip(kid_l, pick.tolist())], dtype=np.int64).reshape(N, p)
     u = out[:, [j for j in range(p) if j != m]] if p > m else out[:, :m]
     return u, out[:, m]
 
@@ -565,7 +654,7 @@ def worst_start(q, es: ErrorSystem, c0: np.ndarray, y0i: int) -> int:
 
 
 def adversarial(q, model, es: ErrorSystem, N: int | None = None, starts: int = 1,
-                n_cand: int = 1024) -> Adversarial:
+                n_cand: int = 1024, memo: dict | None = None) -> Adversarial:
     """Largest ``|estimate_fixed - estimate_float|`` [degC] found, through
     ``reference.run_fixed`` and ``run_float`` on the same integer inputs,
     for ``+-e_est``: the worst sequence of the error system with the
@@ -573,7 +662,10 @@ def adversarial(q, model, es: ErrorSystem, N: int | None = None, starts: int = 1
     integer inputs near its bang-bang ones whose low bits steer every row's
     rounding towards it (:func:`steer_rounding`): the firmware rounds, but
     the inputs choose what it rounds. (Rounding the bang-bang inputs to
-    nearest, the former search, reached 7-15x less at 32-bit coefficients.)"""
+    nearest, the former search, reached 7-15x less at 32-bit coefficients.)
+    ``memo``: a dict kept between calls on the same ``q`` and ``es`` (a
+    call with more ``starts`` then skips what the former one evaluated; the
+    same results)."""
     from .fixedpoint import to_fixed
 
     n, m = q.n_states, q.n_heaters
@@ -583,13 +675,18 @@ def adversarial(q, model, es: ErrorSystem, N: int | None = None, starts: int = 1
     for sign in (1, -1):
         c = np.zeros(2 * n)
         c[n + q.estimate_index] = sign
-        v, sig, y0, w = worst_sequence(es, c, N, rounding=True, starts=starts)
-        C = _costates(AT, sig, c)
-        y0i = worst_start(q, es, C[0], to_fixed(y0, q.f_T))
-        u, y = steer_rounding(q, es, sig, y0i, w, C, n_cand=n_cand)
-        # the search runs on the observer's input y - offset; the readings add it back
-        off = int(getattr(q, "y_offset", 0))
-        got = _replay(q, sig, y0i + off, u, y + off)
+        v, sig, y0, w = worst_sequence(es, c, N, rounding=True, starts=starts, memo=memo)
+        rkey = ("replay", sign, N, n_cand, sig.tobytes(), float(y0), w.tobytes())
+        if memo is None or rkey not in memo:
+            C = _costates(AT, sig, c)
+            y0i = worst_start(q, es, C[0], to_fixed(y0, q.f_T))
+            u, y = steer_rounding(q, es, sig, y0i, w, C, n_cand=n_cand)
+            # the search runs on the observer's input y - offset; the readings add it back
+            off = int(getattr(q, "y_offset", 0))
+            got = _replay(q, sig, y0i + off, u, y + off)
+            if memo is not None:
+                memo[rkey] = got
+        got = memo[rkey] if memo is not None else got
         if best is None or got > best.value:
             best = Adversarial(got, float(v), sign, sig, y0, w[:, :m + 2])
     return best
