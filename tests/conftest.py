@@ -22,7 +22,16 @@ single test ``@pytest.mark.slow``).
 """
 from __future__ import annotations
 
+import os
 from pathlib import Path
+
+# Single-threaded OpenBLAS in every test process: the workers (and the
+# tool's subprocesses, which inherit the environment) share two cores, and
+# multi-threaded BLAS on an oversubscribed machine makes the small and
+# mid-size products of the error bounds and searches 5-40x slower (measured
+# 2026-12-17: a (8, 16) x (16, 11264) product 23 ms with 2 threads at load
+# ~10, 0.6 ms with 1; same results). Set before numpy loads in the workers.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import pytest
 

@@ -287,6 +287,7 @@ def worst_case(F, G, lo, hi, y_lo, y_hi, state: int, sign: int, N: int, iters: i
     c_end = np.zeros(n)
     c_end[state] = sign
     GT = np.transpose(G, (0, 2, 1))
+    FT, Fl = np.transpose(F, (0, 2, 1)), list(F)
     rng = np.random.default_rng(seed)
     starts = [np.full(N, k) for k in range(M)]
     starts = [max(starts, key=lambda s: _value(F, G, s, c_end, wc, half, y_lo, y_hi)[0])]
@@ -302,15 +303,19 @@ def worst_case(F, G, lo, hi, y_lo, y_hi, state: int, sign: int, N: int, iters: i
             if v <= cur + 1e-12 * abs(cur):
                 break
             cur = v
+            # what does not depend on x for all steps at once (G_k' c, its
+            # support over the box, the bang-bang G_k w, F_k' c); only x is
+            # sequential: the Hamiltonian of mode k is x' (F_k' c) + support
+            GC = (GT[None] @ C[1:, None, :, None])[..., 0]                    # (N, M, d)
+            g = GC @ wc + np.abs(GC) @ half                                    # (N, M)
+            Gw = (G[None] @ (wc + np.where(GC > 0, half, -half))[..., None])[..., 0]   # (N, M, n)
+            D = (FT[None] @ C[1:, None, :, None])[..., 0]                     # (N, M, n)
             x = np.full(n, y0)
             new = np.empty_like(sig)
-            for t in range(N):
-                c = C[t + 1]
-                Fx = F @ x                     # (M, n)
-                gc = GT @ c                    # (M, d)
-                k = int(np.argmax(Fx @ c + gc @ wc + np.abs(gc) @ half))
+            for t, (Dt, gt, gw) in enumerate(zip(D, g, Gw)):
+                k = int((Dt @ x + gt).argmax())
                 new[t] = k
-                x = Fx[k] + G[k] @ (wc + np.where(gc[k] > 0, half, -half))
+                x = Fl[k] @ x + gw[k]
             sig = new
     v, sig, y0 = best
     C = _costates(np.transpose(F, (0, 2, 1)), sig, c_end)

@@ -104,3 +104,55 @@ def test_worst_start_takes_the_init_rounding(builds):
     rng = np.random.default_rng(1)
     ys = rng.integers(int(lo[m] * 2 ** q.f_T), int(hi[m] * 2 ** q.f_T), 200)
     assert value(got) >= max(value(int(y)) for y in ys)
+
+
+def _near_defective_error_system():
+    """One mode whose float and quantized matrices differ by ~1e-9: the error
+    system's eigenvalues come in near-double pairs, the case where the
+    Lyapunov matrix of ``A`` itself gives a contraction within ~1e-8 of 1."""
+    n, d = 3, 2
+    F = np.array([[0.995, 0.3, 0.0], [0.0, 0.99, 0.4], [0.0, 0.0, 0.98]])
+    Fh = F + np.array([[1e-9, 0, 0], [0, -2e-9, 0], [3e-9, 0, 1e-9]])
+    G = np.array([[0.01, 0.002], [0.0, 0.003], [0.004, 0.0]])
+    A = np.zeros((1, 2 * n, 2 * n))
+    A[0, :n, :n], A[0, n:, :n], A[0, n:, n:] = F, Fh - F, Fh
+    B = np.zeros((1, 2 * n, d + n))
+    B[0, :n, :d], B[0, n:, :d], B[0, n:, d:] = G, 1e-9, np.eye(n)
+    r = 0.5 * 2.0 ** -20 * np.ones(n)
+    lo, hi = np.concatenate([[0.0, 20.0], -r]), np.concatenate([[100.0, 200.0], r])
+    return errbound.ErrorSystem(A, B, lo, hi, 20.0, 200.0, np.concatenate([np.ones(n), np.zeros(n)]),
+                                np.array([0.0, r[0], 0.0]), n)
+
+
+def test_mode_contraction_decays_at_the_spectral_rate_and_the_l1_bound_is_the_direct_sum():
+    """``errbound._contraction`` on a near-defective error system: a valid
+    contraction (``Q > 0``, ``||Rc A Rc^-1||_2 <= rho`` by SVD in Q's
+    Cholesky coordinates) with ``1 - rho`` at least a fifth of the spectral
+    gap ``1 - r0`` (issue 14: the former ``Q`` from ``A`` itself gave ``1 -
+    rho = 2e-8`` here and 400k-step loops elsewhere); and ``mode_l1`` equals
+    the worst case summed directly over 20000 steps (>> the time constant)
+    up to its margins, never below it."""
+    es = _near_defective_error_system()
+    A, B = es.A[0], es.B[0]
+    r0 = float(np.max(np.abs(np.linalg.eigvals(A))))
+    Q, rho = errbound._contraction(A)
+    assert np.linalg.eigvalsh(Q)[0] > 0
+    Rc = np.linalg.cholesky(Q).T
+    assert np.linalg.norm(Rc @ A @ np.linalg.inv(Rc), 2) <= rho * (1 + 1e-9)
+    assert 1 - rho >= 0.2 * (1 - r0), (rho, r0)
+    n = es.n
+    rows = np.hstack([np.zeros((n, n)), np.eye(n)])
+    got = errbound.mode_l1(es, 0, rows)
+    # direct: sup_N of h0(c_N) + sum_{t<N} hW(B' c_t), c_t = (A')^t r, both signs
+    wc, half = (es.lo + es.hi) / 2, (es.hi - es.lo) / 2
+    best = np.full(n, -np.inf)
+    for sign in (1, -1):
+        c, cum = sign * rows.copy(), np.zeros(n)
+        for _ in range(20000):
+            s = c @ es.s0
+            h0 = np.maximum(s * es.y_lo, s * es.y_hi) + np.abs(c[:, n:]) @ es.e0
+            best = np.maximum(best, cum + h0)
+            v = c @ B
+            cum = cum + v @ wc + np.abs(v) @ half
+            c = c @ A
+    assert np.all(got >= best) and np.all(got <= best * (1 + 1e-5)), (got, best)

@@ -36,6 +36,27 @@ from dataclasses import dataclass
 import numpy as np
 
 
+_BLAS = []
+
+
+def _one_blas_thread(fn):
+    """Run ``fn`` with single-threaded BLAS (as ``sdp`` does): its products
+    are small to mid-size (2n <= 80 rows), and multi-threaded OpenBLAS is
+    5-40x slower on them when the cores are shared (measured 2026-12-17).
+    The results do not depend on it."""
+    import functools
+
+    @functools.wraps(fn)
+    def run(*args, **kwargs):
+        if not _BLAS:                      # the library scan once per process
+            from threadpoolctl import ThreadpoolController
+
+            _BLAS.append(ThreadpoolController())
+        with _BLAS[0].limit(limits=1, user_api="blas"):
+            return fn(*args, **kwargs)
+    return run
+
+
 @dataclass(frozen=True)
 class ErrorSystem:
     """Augmented error system (module docstring).
@@ -117,6 +138,7 @@ def _contraction(A: np.ndarray) -> tuple[np.ndarray, float] | None:
     return None if best is None else (best[1], best[2])
 
 
+@_one_blas_thread
 def mode_l1(es: ErrorSystem, k: int, rows: np.ndarray, rel_tol: float = 1e-6,
             max_steps: int = 400_000) -> np.ndarray | None:
     """Exact worst case of ``|r' z|`` for the output rows ``rows`` (K, 2n)
@@ -653,6 +675,7 @@ def worst_start(q, es: ErrorSystem, c0: np.ndarray, y0i: int) -> int:
     return max(sorted(cand), key=value)
 
 
+@_one_blas_thread
 def adversarial(q, model, es: ErrorSystem, N: int | None = None, starts: int = 1,
                 n_cand: int = 1024, memo: dict | None = None) -> Adversarial:
     """Largest ``|estimate_fixed - estimate_float|`` [degC] found, through
