@@ -22,27 +22,14 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
-
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from pydesign.core import pipeline, quantize, reference  # noqa: E402
+from pydesign.core import pipeline, quantize  # noqa: E402
 from pydesign.studies import sweep  # noqa: E402
-from pydesign.studies.data import to_int  # noqa: E402
 
 
-def exact_plant_max(r, seeds: int = 2, n_steps: int = 4000, skip: int = 600) -> float:
-    q, worst = r.quantized, 0.0
-    for idx in range(seeds):
-        tr = sweep.simulate_plant(r.model, n_steps, 7, idx, mismatch=0.0)
-        ui, ai = to_int(tr.u, q.f_u), to_int(tr.ambient.reshape(-1, 1), np.array([q.f_T]))
-        yi = to_int(tr.y_clean.reshape(-1, 1), np.array([q.f_T]))[:, 0]
-        U = np.column_stack([ui, ai]) if q.ambient_runtime else ui
-        fx = reference.run_fixed(q, int(yi[0]), tr.modes, U, yi)
-        fl, _ = reference.run_float(q, tr.y_clean[0], tr.modes, tr.u, tr.y_clean, tr.ambient)
-        worst = max(worst, float(np.abs(fx.est * 2.0 ** -q.f_T - fl)[skip:].max()))
-    return worst
+exact_plant_max = sweep.exact_plant_error
 
 
 def main(argv=None) -> None:

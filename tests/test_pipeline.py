@@ -241,22 +241,13 @@ def test_fixed_vs_float_bound_is_tight_and_exact_plant_error_small(real):
     estimate stays close to the float one after start-up, and the quantized
     observer amplifies sensor noise as the float design does (H2, per mode)."""
     from pydesign.studies import sweep
-    from pydesign.studies.data import to_int
 
     r = pipeline.build(FUSER, coef_bits=16, realization=real)
     q, c = r.quantized, r.certificate
     assert c.certified and c.estimate_error_method == "ellipsoid"
     assert c.adversarial_error <= c.estimate_error_bound <= 4 * c.adversarial_error, c
     assert max(c.mode_error) <= c.estimate_error_bound
-    worst = 0.0
-    for idx in range(2):
-        tr = sweep.simulate_plant(r.model, 4000, 7, idx, mismatch=0.0)
-        ui, ai, yi = to_int(tr.u, q.f_u), to_int(tr.ambient.reshape(-1, 1), np.array([q.f_T])), \
-            to_int(tr.y_clean.reshape(-1, 1), np.array([q.f_T]))[:, 0]
-        U = np.column_stack([ui, ai]) if q.ambient_runtime else ui
-        fx = reference.run_fixed(q, int(yi[0]), tr.modes, U, yi)
-        fl, _ = reference.run_float(q, tr.y_clean[0], tr.modes, tr.u, tr.y_clean, tr.ambient)
-        worst = max(worst, float(np.abs(fx.est * 2.0 ** -q.f_T - fl)[600:].max()))
+    worst = sweep.exact_plant_error(r)
     assert worst <= c.estimate_error_bound
     assert worst <= (0.04 if real == "delta" else 0.5), worst       # measured 0.025 / 0.36
     m = q.n_heaters
@@ -324,23 +315,6 @@ def test_memoised_rebuild_equals_a_fresh_build():
     assert memo.key(np.array([0.0])) != memo.key(np.array([-0.0])) and memo.key(0.0) != memo.key(-0.0)
 
 
-def _exact_plant_max(r, seeds=2, n_steps=4000, skip=600):
-    """Largest |fixed - float| estimate [degC] after start-up on the sweep's
-    exact sampled plant (no mismatch, no noise), through the integer model."""
-    from pydesign.studies import sweep
-
-    q, worst = r.quantized, 0.0
-    for idx in range(seeds):
-        tr = sweep.simulate_plant(r.model, n_steps, 7, idx, mismatch=0.0)
-        ui, ai = to_int(tr.u, q.f_u), to_int(tr.ambient.reshape(-1, 1), np.array([q.f_T]))
-        yi = to_int(tr.y_clean.reshape(-1, 1), np.array([q.f_T]))[:, 0]
-        U = np.column_stack([ui, ai]) if q.ambient_runtime else ui
-        fx = reference.run_fixed(q, int(yi[0]), tr.modes, U, yi)
-        fl, _ = reference.run_float(q, tr.y_clean[0], tr.modes, tr.u, tr.y_clean, tr.ambient)
-        worst = max(worst, float(np.abs(fx.est * 2.0 ** -q.f_T - fl)[skip:].max()))
-    return worst
-
-
 def test_dc_rounding_matches_float_dc_gain_at_no_step_cost(tmp_path):
     """Issue 12, item 1 (``fixed_point.rounding = "dc"``): on the shipped
     example at 16-bit coefficients (delta), the integers chosen by the
@@ -381,7 +355,7 @@ def test_dc_rounding_matches_float_dc_gain_at_no_step_cost(tmp_path):
     ratio = sweep.noise_gain_per_mode(q.F_hat, q.G_hat[:, :, m], q.estimate_index) / \
         sweep.noise_gain_per_mode(q.F, q.G[:, :, m], q.estimate_index)
     assert np.all(ratio <= 1.1), ratio
-    worst = _exact_plant_max(r)
+    worst = sweep.exact_plant_error(r)
     assert worst <= min(c.estimate_error_bound, 0.03), worst
     out = pydesign.write(r, tmp_path / "dc")
     assert pydesign.check(out, n_random=500).verdict.startswith("PASS")

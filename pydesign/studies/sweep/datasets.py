@@ -193,3 +193,25 @@ def int_inputs(q, traj: Trajectories) -> tuple[np.ndarray, np.ndarray]:
     return np.concatenate([u, y[..., None], a[..., None]], axis=2), y[:, 0].copy()
 
 
+
+
+def exact_plant_error(result, seeds: int = 2, n_steps: int = 4000, skip: int = 600) -> float:
+    """Largest ``|fixed - float|`` estimate [degC] after ``skip`` steps on
+    the exact sampled plant (:func:`simulate_plant`, no mismatch, noise-free
+    reading), the fixed point through ``reference.run_fixed`` and the float
+    design through ``reference.run_float`` on the same inputs; ``seeds``
+    data sets of ``n_steps`` steps. ``result``: a ``PipelineResult``. The
+    issue-12 figure of quantization alone (no model error, no noise)."""
+    from ...core import reference
+    from ..data import to_int
+
+    q, worst = result.quantized, 0.0
+    for idx in range(seeds):
+        tr = simulate_plant(result.model, n_steps, 7, idx, mismatch=0.0)
+        ui, ai = to_int(tr.u, q.f_u), to_int(tr.ambient.reshape(-1, 1), np.array([q.f_T]))
+        yi = to_int(tr.y_clean.reshape(-1, 1), np.array([q.f_T]))[:, 0]
+        U = np.column_stack([ui, ai]) if q.ambient_runtime else ui
+        fx = reference.run_fixed(q, int(yi[0]), tr.modes, U, yi)
+        fl, _ = reference.run_float(q, tr.y_clean[0], tr.modes, tr.u, tr.y_clean, tr.ambient)
+        worst = max(worst, float(np.abs(fx.est * 2.0 ** -q.f_T - fl)[skip:].max()))
+    return worst
