@@ -68,8 +68,8 @@ def _notice_slow_bounds(config) -> None:
             return
         method = quantize.resolve_state_bound(method, mdl.n_states, mdl.n_modes)
     if method == "polytope" and len(sp.modes) > 1:
-        print('bounds     : state_bound = "polytope": proving the switched state bounds takes minutes '
-              '("ellipsoid": seconds)', flush=True)
+        print('bounds     : state_bound = "polytope": proving the switched state bounds takes seconds to '
+              'minutes (progress on stderr; "ellipsoid": seconds)', flush=True)
 
 
 def _fp_overrides(args) -> dict:

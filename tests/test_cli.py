@@ -242,13 +242,13 @@ def test_init_writes_a_commented_template_generate_accepts(tmp_path, kind):
 
 
 def test_polytope_bound_is_announced(tmp_path):
-    """The minutes-long polytope bound says so before it starts; an error
+    """The slower polytope bound says so before it starts; an error
     still leaves exactly one line on stderr (here: an infeasible region)."""
     cfg = tmp_path / "in.toml"
     cfg.write_text(ex.with_region(ex.set_key(FUSER, "fixed_point", "state_bound", '"polytope"'), HALFPLANE))
     r = run("generate", cfg, "--out", tmp_path / "out")
     assert_one_line_error(r, "infeasible")
-    assert 'state_bound = "polytope": proving the switched state bounds takes minutes' in r.stdout
+    assert 'state_bound = "polytope": proving the switched state bounds takes seconds to minutes' in r.stdout
 
 
 def test_ctrl_c_inside_an_import_is_reported_as_an_interruption():
