@@ -581,6 +581,15 @@ def sensor_pred_modes(Tm: np.ndarray, g: float, off: float, lg, Ts: float,
     return y + lg.ambient + off
 
 
+def _own_lag_modes(logs, Ts: float, n_modes: int) -> list:
+    """Mode ids with at least ``MIN_SENSOR_S`` of data in ``logs``: the
+    modes that get a sensor lag of their own."""
+    sec = np.zeros(n_modes)
+    for lg in logs:
+        sec += np.bincount(lg.mode.astype(int), minlength=n_modes)[:n_modes] * Ts
+    return [k for k in range(n_modes) if sec[k] >= MIN_SENSOR_S]
+
+
 def fit_sensor_modes(logs, Ts: float, n_modes: int, T_start: float, g_start: float = 1.0,
                      with_offset: bool = False) -> tuple:
     """Least-squares per-mode sensor lags (modes with at least
@@ -588,10 +597,7 @@ def fit_sensor_modes(logs, Ts: float, n_modes: int, T_start: float, g_start: flo
     offset. A mode with less data keeps ``T_start``.
     Returns ``(Tm (n_modes,), g, off, own)`` with ``own`` the modes that got
     their own lag."""
-    sec = np.zeros(n_modes)
-    for lg in logs:
-        sec += np.bincount(lg.mode.astype(int), minlength=n_modes)[:n_modes] * Ts
-    own = [k for k in range(n_modes) if sec[k] >= MIN_SENSOR_S]
+    own = _own_lag_modes(logs, Ts, n_modes)
     Tb = float(T_start)
 
     def unpack(p):
@@ -620,10 +626,7 @@ def fit_sensor_two(logs, Ts: float, n_modes: int, T_start: float, T2_start: floa
     offset (+-10 K, as :func:`fit_sensor_offset`). Both lags at least one
     period. Returns ``(Tm (n_modes,), T2, g, off, own)``, ``own`` the modes
     with a lag of their own (empty without ``per_mode``)."""
-    sec = np.zeros(n_modes)
-    for lg in logs:
-        sec += np.bincount(lg.mode.astype(int), minlength=n_modes)[:n_modes] * Ts
-    own = [k for k in range(n_modes) if sec[k] >= MIN_SENSOR_S] if per_mode else []
+    own = _own_lag_modes(logs, Ts, n_modes) if per_mode else []
     nT = len(own) if per_mode else 1
 
     def unpack(p):
