@@ -1,9 +1,12 @@
 """Issue 12 item 1 figures: 16-bit coefficients on the shipped fuser example,
 both realizations, coefficients rounded to nearest or DC-preserving
-(``fixed_point.rounding = "dc"``), printed as a table.
+(``fixed_point.rounding = "dc"``), with one shift per row (``scaling =
+"row"``) or the innovation form with the model and the gain part of each
+row scaled separately (``scaling = "split"``, quantize.py; Python analysis
+only, no C yet), printed as a table.
 
 Run:  .venv/bin/python bench/bench_quant16.py [--config examples/fuser.toml] [--coef-bits 16]
-(about 30 s; the Cortex-M instruction counts are ``bench/bench_target.py`` /
+(about 60 s; the Cortex-M instruction counts are ``bench/bench_target.py`` /
 ``pydesign target-report``: the DC-preserving tables keep the shifts, the
 zero pattern and the step plan, so the step is the same code).
 
@@ -37,20 +40,20 @@ def main(argv=None) -> None:
     ap.add_argument("--config", default=str(ROOT / "examples" / "fuser.toml"))
     ap.add_argument("--coef-bits", type=int, default=16)
     a = ap.parse_args(argv)
-    print("| realization | rounding | certified / adversarial [degC] | max held mode | exact-plant max | "
+    print("| realization | scaling | rounding | certified / adversarial [degC] | max held mode | exact-plant max | "
           "noise gain ratio | DC mismatch [LSB] | build CPU s |")
-    print("|---|---|---|---|---|---|---|---|")
-    for real in ("shift", "delta"):
-        for rnd in ("nearest", "dc"):
+    print("|---|---|---|---|---|---|---|---|---|")
+    for real, scal, rnd in [(r, s, d) for r in ("shift", "delta") for s in ("row", "split") for d in ("nearest", "dc")]:
+        if True:
             t = time.process_time()
-            r = pipeline.build(a.config, coef_bits=a.coef_bits, realization=real, rounding=rnd)
+            r = pipeline.build(a.config, coef_bits=a.coef_bits, realization=real, rounding=rnd, scaling=scal)
             t = time.process_time() - t
             q, c = r.quantized, r.certificate
             m = q.n_heaters
             ng = sweep.noise_gain_per_mode(q.F_hat, q.G_hat[:, :, m], q.estimate_index) / \
                 sweep.noise_gain_per_mode(q.F, q.G[:, :, m], q.estimate_index)
             dc = quantize.dc_error_lsb(q, *quantize.input_box(r.model))
-            print(f"| {real} | {rnd} | {c.estimate_error_bound:.3g} / {c.adversarial_error:.3g} "
+            print(f"| {real} | {scal} | {rnd} | {c.estimate_error_bound:.3g} / {c.adversarial_error:.3g} "
                   f"({c.estimate_error_bound / c.adversarial_error:.1f}x) | {max(c.mode_error):.3g} | "
                   f"{exact_plant_max(r):.3g} | {ng.max():.3f} | {dc.min():.2g}-{dc.max():.2g} | {t:.1f} |",
                   flush=True)

@@ -111,6 +111,9 @@ def _validate(result) -> None:
         raise DesignError(f"prefix {p!r} is not a C identifier")
     if p == RUNTIME_HEADER[:-2]:
         raise DesignError(f"prefix {p!r} would overwrite the runtime header {RUNTIME_HEADER}; choose another")
+    if getattr(q, "nu_state", -1) >= 0:
+        raise DesignError('fixed_point.scaling = "split" is a Python analysis of the innovation form '
+                          '(reference.run_fixed, certify); no C step is generated for it yet')
     M, n, nv = q.coef.shape
     m = q.n_heaters
     if not 1 <= M <= 255:

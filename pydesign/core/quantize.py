@@ -22,6 +22,21 @@ resolves them much more finely.
 
 where ``v[j]`` is in Q(fv[j]) and the coefficient ``coef[k,i,j]`` stands
 for ``coef * 2**(fv[j] - f_x[i] - shift[k,i])``. All rows use the old state.
+
+``scaling = "split"`` (innovation form, :func:`split_tables`; Python
+analysis only, ``emit`` refuses it): with a sensor that reads one state
+(``C = e_s``, ``f_x[s] <= f_T``) the operand ``y`` is replaced by the
+innovation ``nu = sat32(y - x_s 2**(f_T - f_x[s]))`` (Q(f_T), exact, a clamp
+counted) and the state columns hold ``Phi_k`` (``Phi_k - I``, delta) instead
+of ``F_k = Phi_k - L_k C``: the model part and the gain part of a row are
+quantized separately. The row's shift is set by its model entries alone;
+the gain coefficient is a ``coef_bits`` mantissa times ``2**split_exp[i, j]``
+(one exponent per row, all modes), so small model entries keep their
+significant bits next to a large gain. ``coef`` then holds the EQUIVALENT
+integer table on ``[xa, u, y, a]`` (exact while ``nu`` does not clamp;
+``F_hat``, ``G_hat``, the certificate and the error system are computed
+from it); ``split_coef`` / ``split_exp`` are what such a step would store
+and ``reference.run_fixed`` runs them bit-exactly, clamp of ``nu`` included.
 """
 from __future__ import annotations
 
@@ -45,7 +60,7 @@ class Quantized:
     ----------
     state_width : int, bits of each state (saturation width; stored int32).
     coef_width : int, bits of each coefficient (stored int16 if <= 16).
-    scaling : "row" or "matrix".
+    scaling : "row", "matrix" or "split" (module docstring).
     realization : "shift" or "delta" (see the module docstring).
     f_x : (n,) int, fraction bits of each (absolute) state [degC].
     f_u : (m,) int, fraction bits of each heater input [input unit].
@@ -69,6 +84,13 @@ class Quantized:
     rounding : "nearest" (every coefficient rounded to nearest) or "dc"
         (:func:`dc_preserving`: integers chosen so the DC gain matches the
         float design's; same shifts, same zero pattern).
+    split_coef : (M, n, nv) int64 or None, ``scaling = "split"``: the
+        mantissas of the innovation-form table (column ``n + m`` multiplies
+        the innovation ``nu``), each within ``coef_width`` bits.
+    split_exp : (n, nv) int64 or None, their exponents (>= 0, all modes):
+        coefficient = ``split_coef << split_exp``.
+    nu_state : int, the state the sensor reads (``C = e_s``) for
+        ``scaling = "split"``, else -1.
     """
 
     state_width: int
@@ -92,6 +114,9 @@ class Quantized:
     realization: str = "shift"
     y_offset: int = 0
     rounding: str = "nearest"
+    split_coef: np.ndarray | None = None
+    split_exp: np.ndarray | None = None
+    nu_state: int = -1
 
     @property
     def n_modes(self) -> int:
@@ -1264,15 +1289,28 @@ def quantize(sampled, design, fp, heater_frac_bits=None, state_bound=None) -> Qu
     # The search is pure and takes seconds: its pick (the formats) is
     # memoised per process; the tables are rebuilt from it (milliseconds),
     # so they are the arrays the search itself returns.
-    args = (W, F, G, X, f_max, f_u, free_u, fT, ws, wc, fp.scaling, delta, lo, hi, model.estimate_index, design.P)
+    scaling = "row" if fp.scaling == "split" else fp.scaling     # split: the row formats, then split_tables
+    args = (W, F, G, X, f_max, f_u, free_u, fT, ws, wc, scaling, delta, lo, hi, model.estimate_index, design.P)
     f_x, f_u = memo.cached("formats", memo.key(*args), lambda: _search_formats(*args)[:2])
-    fv, coef, shift, accb, F_hat, G_hat = _tables(W, f_x, f_u, fT, ws, wc, fp.scaling, delta, uniform=True)
-    if getattr(fp, "rounding", "nearest") == "dc":
+    fv, coef, shift, accb, F_hat, G_hat = _tables(W, f_x, f_u, fT, ws, wc, scaling, delta, uniform=True)
+    if getattr(fp, "rounding", "nearest") == "dc" and fp.scaling != "split":
         coef = memo.cached("dc_rounding", memo.key(W, F, G, coef, shift, fv, f_x, lo, hi, fT, ws, wc, delta,
                                                    model.estimate_index, DC_TARGET_LSB, DC_WEIGHTS),
                            lambda: dc_preserving(coef, shift, fv, f_x, W, F, G, lo, hi, fT, ws, wc, delta,
                                                  model.estimate_index))
         F_hat, G_hat, accb = _dyadic_tables(coef, shift, fv, f_x, ws, delta)
+    split = fp.scaling == "split"
+    if split:
+        s_y = sensor_state(sampled.C)
+        f_x = f_x.copy()
+        f_x[s_y] = min(int(f_x[s_y]), fT)
+        fv, coef, shift, accb, F_hat, G_hat, mant, sexp = split_tables(F, G, sampled.C, f_x, f_u, fT, ws, wc, delta)
+        if getattr(fp, "rounding", "nearest") == "dc":
+            mant = memo.cached("dc_split", memo.key(F, G, mant, sexp, shift, fv, f_x, lo, hi, fT, ws, wc, delta,
+                                                    model.estimate_index, DC_TARGET_LSB, DC_WEIGHTS),
+                               lambda: dc_split(mant, sexp, shift, fv, f_x, F, G, s_y, lo, hi, fT, ws, wc, delta,
+                                                model.estimate_index))
+            fv, coef, shift, accb, F_hat, G_hat = _split_assemble(mant, sexp, shift, fv, f_x, s_y, fT, ws, delta)
     amb_const = 0 if model.ambient_runtime else to_fixed(model.ambient_value, fT)
     return Quantized(
         state_width=ws, coef_width=wc, scaling=fp.scaling,
@@ -1283,6 +1321,8 @@ def quantize(sampled, design, fp, heater_frac_bits=None, state_bound=None) -> Qu
         estimate_index=model.estimate_index, realization="delta" if delta else "shift",
         y_offset=to_fixed(float(getattr(model, "sensor_offset", 0.0)), fT),
         rounding=getattr(fp, "rounding", "nearest"),
+        split_coef=mant if split else None, split_exp=sexp if split else None,
+        nu_state=s_y if split else -1,
     )
 
 
@@ -1470,6 +1510,207 @@ def dc_preserving(coef, shift, fv, f_x, W, F, G, lo, hi, fT: int, ws: int, wc: i
         best = None
         for c in good:
             F_hat, G_hat, _ = _dyadic_tables(c[None], shift[k:k + 1], fv, f_x, ws, delta)
+            qk = SimpleNamespace(n_modes=1, n_states=n, F=F[k:k + 1], G=G[k:k + 1], F_hat=F_hat,
+                                 G_hat=G_hat, f_x=np.asarray(f_x), f_T=fT)
+            b = errbound.mode_l1(errbound.error_system(qk, lo, hi, float(lo[m]), float(hi[m])), 0, row,
+                                 rel_tol=1e-3)
+            v = float("inf") if b is None else float(b[0])
+            if best is None or v < best[0]:
+                best = (v, c)
+        out[k] = best[1]
+    return out
+
+
+# ------------------------------------------- split scaling (innovation form)
+def sensor_state(C: np.ndarray) -> int:
+    """The state ``s`` a sensor reads directly (``C = e_s``, (1, n)), which
+    ``scaling = "split"`` needs for its innovation ``y - x_s``; DesignError
+    otherwise."""
+    c = np.asarray(C, dtype=float).reshape(-1)
+    nz = np.flatnonzero(c)
+    if np.asarray(C).shape[0] != 1 or len(nz) != 1 or c[nz[0]] != 1.0:
+        raise DesignError('fixed_point.scaling = "split" needs a sensor that reads one state (C = e_s)')
+    return int(nz[0])
+
+
+def split_tables(F, G, C, f_x, f_u, fT: int, ws: int, wc: int, delta: bool):
+    """Integer tables of the innovation form (``scaling = "split"``, module
+    docstring) for the state formats ``f_x`` (``f_x[s] <= fT``).
+
+    Per row ``i`` one shift for all modes, the largest at which every MODEL
+    entry (``Phi_k`` or ``Phi_k - I``, ``Gamma_k``, ``g_k``) rounds into
+    ``wc`` bits; the gain ``L_k[i]`` (the innovation's column) is rounded to
+    a ``wc``-bit mantissa times ``2**t_i``, the smallest ``t_i >= 0`` that
+    fits, ``t_i <= 32 - wc`` (mantissa times ``2**t`` stays an int32) and
+    the accumulator bound of the effective row within int64 (else the
+    shift is lowered). Returns ``(fv, coef, shift, acc_bound, F_hat, G_hat,
+    split_coef, split_exp)`` (:func:`_split_assemble`)."""
+    M, n, _ = F.shape
+    m = G.shape[2] - 2
+    s_y = sensor_state(C)
+    if int(f_x[s_y]) > fT:
+        raise ValueError("split tables need f_x[s] <= f_T")
+    jn = n + m
+    L = G[:, :, m]
+    Phi = F + L[:, :, None] * np.asarray(C, float)[0][None, None, :]
+    Wn = np.concatenate([Phi - np.eye(n) if delta else Phi, G], axis=2)
+    f_x = np.asarray(f_x, dtype=np.int64)
+    fv = np.concatenate([f_x, np.asarray(f_u, dtype=np.int64), [fT, fT]]).astype(np.int64)
+    nv = len(fv)
+    cmax = (1 << (wc - 1)) - 1
+    t_cap = max(0, 32 - wc)
+    vmax = operand_max(n, nv - n, ws)
+    model = np.array([j != jn for j in range(nv)])
+    mant = np.zeros((M, n, nv), dtype=np.int64)
+    sexp = np.zeros((n, nv), dtype=np.int64)
+    shift = np.zeros((M, n), dtype=np.int64)
+    for i in range(n):
+        for sh in range(62, 0, -1):
+            E = f_x[i] + sh - fv                                       # (nv,) exponents at this shift
+            v = np.ldexp(Wn[:, i, :], E[None, :])
+            if np.any(np.abs(v[:, model]) >= cmax + 0.5):
+                continue
+            row = np.floor(v + 0.5)
+            t = 0
+            while t <= t_cap and np.abs(np.floor(np.ldexp(Wn[:, i, jn], int(E[jn]) - t) + 0.5)).max() > cmax:
+                t += 1
+            if t > t_cap:
+                continue
+            row[:, jn] = np.floor(np.ldexp(Wn[:, i, jn], int(E[jn]) - t) + 0.5)
+            ri = row.astype(np.int64)
+            eff = ri.copy()
+            eff[:, jn] = eff[:, jn] << t
+            if all(acc_bound(eff[k], vmax, sh) <= INT64_MAX for k in range(M)):
+                mant[:, i], sexp[i, jn], shift[:, i] = ri, t, sh
+                break
+        else:
+            raise DesignError("a coefficient is too large for the coefficient word length even with shift 1; "
+                              "raise fixed_point.coef_bits or lower fixed_point.state_bits")
+    fv, coef, shift, accb, F_hat, G_hat = _split_assemble(mant, sexp, shift, fv, f_x, s_y, fT, ws, delta)
+    return fv, coef, shift, accb, F_hat, G_hat, mant, sexp
+
+
+def split_effective(mant: np.ndarray, sexp: np.ndarray) -> np.ndarray:
+    """The innovation-form coefficients ``split_coef * 2**split_exp`` (M, n,
+    nv) int64 (exact: ``|mantissa| 2**t < 2**31``)."""
+    return np.asarray(mant, dtype=np.int64) << np.asarray(sexp, dtype=np.int64)[None]
+
+
+def _split_assemble(mant, sexp, shift, fv, f_x, s_y: int, fT: int, ws: int, delta: bool):
+    """``(fv, coef, shift, acc_bound, F_hat, G_hat)`` of split tables: the
+    equivalent table on ``[xa, u, y, a]`` (``c nu = c y - c 2**(fT -
+    f_x[s]) x_s``: exact integers), its exact dyadic matrices, and the
+    accumulator bound of the innovation-form rows themselves (``|nu| <=
+    2**31``)."""
+    M, n, nv = mant.shape
+    m = nv - n - 2
+    eff = split_effective(mant, sexp)
+    coef = eff.copy()
+    coef[:, :, s_y] -= eff[:, :, n + m] * (1 << (fT - int(f_x[s_y])))
+    F_hat, G_hat, _ = _dyadic_tables(coef, shift, fv, f_x, ws, delta)
+    vmax = operand_max(n, nv - n, ws)
+    accb = np.array([[acc_bound(eff[k, i], vmax, int(shift[k, i])) for i in range(n)] for k in range(M)],
+                    dtype=object)
+    return fv, coef, shift, accb, F_hat, G_hat
+
+
+def dc_split(mant, sexp, shift, fv, f_x, F, G, s_y: int, lo, hi, fT: int, ws: int, wc: int, delta: bool,
+             est: int) -> np.ndarray:
+    """:func:`dc_preserving` for the innovation form's mantissas (``scaling
+    = "split"``, ``rounding = "dc"``): the same lattice problem (LLL +
+    nearest plane per weight of ``DC_WEIGHTS``, the candidate within
+    ``DC_TARGET_LSB`` with the smallest exact held-mode error bound kept),
+    with the unit of each mantissa ``2**(fv - f_x - s + split_exp)`` and the
+    innovation column acting on ``y - x_s``. Same exponents, shifts and
+    zero pattern; no mantissa changes sign or leaves ``wc`` bits; every
+    row's accumulator bound is re-proved. Returns the mantissas (M, n, nv)."""
+    from types import SimpleNamespace
+
+    from . import errbound
+
+    M, n, nv = mant.shape
+    d = nv - n
+    m = d - 2
+    jn = n + m
+    cmax = (1 << (wc - 1)) - 1
+    L = G[:, :, m]
+    e_s = np.eye(n)[s_y]
+    Wstd = np.concatenate([F - np.eye(n) if delta else F, G], axis=2)
+    Wn = np.concatenate([(F + L[:, :, None] * e_s[None, None, :]) - (np.eye(n) if delta else 0.0), G], axis=2)
+    wmax = np.maximum(np.abs(lo), np.abs(hi)) * 2.0 ** fT
+    S = sensitivity(F, G, lo, hi, float(lo[m]), float(hi[m]), est)[0]
+    vmax = operand_max(n, nv - n, ws)
+    eye = np.eye(n)
+    row = np.zeros((1, 2 * n))
+    row[0, n + est] = 1.0
+    out = np.asarray(mant, dtype=np.int64).copy()
+    sexp = np.asarray(sexp, dtype=np.int64)
+    for k in range(M):
+        lsb = np.ldexp(1.0, (np.asarray(fv)[None, :] - np.asarray(f_x)[:, None] - np.asarray(shift[k])[:, None]
+                             + sexp).astype(np.int64))
+        try:
+            Z = np.vstack([np.linalg.solve(eye - F[k], G[k]), np.eye(d)])
+        except np.linalg.LinAlgError:
+            continue
+        Zn = Z.copy()
+        Zn[jn] = Z[n + m] - Z[s_y]                  # the innovation's column acts on y - x_s
+        cf = Wn[k] / lsb
+
+        def std(c):
+            Wh = c * lsb
+            Wh[:, s_y] -= Wh[:, jn]
+            return Wh
+
+        def mismatch(c):
+            Wh = std(c)
+            phi = np.linalg.solve((eye - (Wh[:, :n] + (eye if delta else 0.0))).T, eye[est])
+            return phi, phi @ ((Wh - Wstd[k]) @ Z) * wmax
+
+        def admissible(c):
+            if np.abs(c).max() > cmax or np.any(np.sign(c) != np.sign(mant[k])):
+                return False
+            eff = c << sexp
+            return all(acc_bound(eff[i], vmax, int(shift[k, i])) <= INT64_MAX for i in range(n))
+
+        phi0, r0 = mismatch(out[k].astype(float))
+        if np.abs(r0).sum() <= DC_TARGET_LSB:
+            continue
+        idx = [(i, j) for i in range(n) for j in range(nv) if abs(int(mant[k, i, j])) >= 3]
+        ii, jj = np.array([p[0] for p in idx]), np.array([p[1] for p in idx])
+        Sn = S[k].copy()
+        Sn[:, jn] = S[k][:, n + m]
+        mu = Sn[ii, jj] * lsb[ii, jj] * 2.0 ** fT
+        mu = np.maximum(mu, 1e-6 * mu.max())
+        cands = [(out[k].copy(), np.abs(r0).sum())]
+        for om in DC_WEIGHTS:
+            c, phi, r = out[k].copy(), phi0, r0
+            for _ in range(2):
+                free = np.ones(len(ii), dtype=bool)
+                for _ in range(4):       # a mantissa that would change sign stays where it is
+                    fi, fj = ii[free], jj[free]
+                    A = phi[fi, None] * lsb[fi, fj, None] * Zn[fj] * wmax[None, :]
+                    rho = c[fi, fj] - cf[fi, fj]
+                    Bred, Uu = _lll(np.hstack([np.diag(mu[free]), om * A]))
+                    step = _babai(Bred, Uu, -np.concatenate([mu[free] * rho, om * r]))
+                    flip = np.sign(c[fi, fj] + step) != np.sign(mant[k, fi, fj])
+                    if not flip.any():
+                        break
+                    free[np.flatnonzero(free)[flip]] = False
+                c = c.copy()
+                c[fi, fj] += step
+                if not admissible(c):
+                    break
+                phi, r = mismatch(c.astype(float))
+                cands.append((c.copy(), np.abs(r).sum()))
+                if np.abs(r).sum() <= 0.05 * DC_TARGET_LSB:
+                    break
+        good = [c for c, v in cands if v <= DC_TARGET_LSB]
+        if not good:
+            out[k] = min(cands, key=lambda t: t[1])[0]
+            continue
+        best = None
+        for c in good:
+            _, eq, _, _, F_hat, G_hat = _split_assemble(c[None], sexp, shift[k:k + 1], fv, f_x, s_y, fT, ws, delta)
             qk = SimpleNamespace(n_modes=1, n_states=n, F=F[k:k + 1], G=G[k:k + 1], F_hat=F_hat,
                                  G_hat=G_hat, f_x=np.asarray(f_x), f_T=fT)
             b = errbound.mode_l1(errbound.error_system(qk, lo, hi, float(lo[m]), float(hi[m])), 0, row,

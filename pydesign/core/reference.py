@@ -84,6 +84,11 @@ def run_fixed(q: Quantized, y0: int, modes: np.ndarray, u: np.ndarray,
     u : (N, q.n_api_inputs) int32 inputs in declared order (heaters, then
         ambient when it is a runtime input), in their Q formats.
     y : (N,) int32 sensor readings in Q(f_T).
+
+    ``scaling = "split"`` (``q.nu_state >= 0``, quantize.py): the operand
+    after the heaters is the innovation ``nu = sat32(y - x_s 2**(f_T -
+    f_x[s]))`` (a clamp counted) and the rows use ``split_coef <<
+    split_exp``; otherwise the same contract.
     """
     modes = np.asarray(modes, dtype=np.int64)
     u = np.asarray(u, dtype=np.int64).reshape(len(modes), q.n_api_inputs)
@@ -98,7 +103,15 @@ def run_fixed(q: Quantized, y0: int, modes: np.ndarray, u: np.ndarray,
     status = np.zeros(N, dtype=np.int64)
     v = np.empty(n + m + 2, dtype=np.int64)
     bias = (np.int64(1) << (q.shift - 1)).astype(np.int64)
-    coef = q.coef.astype(np.int64)
+    split = getattr(q, "nu_state", -1) >= 0
+    if split:   # innovation form (quantize "split"): v[n + m] = nu = sat32(y - x_s 2^(f_T - f_x[s]))
+        from .quantize import split_effective
+
+        coef = split_effective(q.split_coef, q.split_exp)
+        s_y = int(q.nu_state)
+        nu_sc = 1 << (q.f_T - int(q.f_x[s_y]))
+    else:
+        coef = q.coef.astype(np.int64)
     shift = q.shift.astype(np.int64)
     amb_const = np.int64(q.ambient_const)
     delta = q.realization == "delta"
@@ -119,6 +132,9 @@ def run_fixed(q: Quantized, y0: int, modes: np.ndarray, u: np.ndarray,
         v[n + m] = y[k]
         if off and sat_y[k]:
             sat += 1
+        if split:
+            v[n + m], c = saturate(int(y[k]) - int(x[s_y]) * nu_sc, 32)
+            sat += int(c)
         v[n + m + 1] = u[k, m] if q.ambient_runtime else amb_const
         acc = coef[mk] @ v
         inc = (acc + bias[mk]) >> shift[mk]

@@ -339,7 +339,10 @@ class FixedPoint(_Strict):
 
     state_bits: int = Field(default=32, ge=8, le=32)
     coef_bits: int = Field(default=32, ge=4, le=32)
-    scaling: Literal["row", "matrix"] = "row"
+    # "row": one shift per row; "matrix": one per matrix; "split"
+    # (quantize.py, innovation form): the model part and the gain part of
+    # each row scaled separately (Python analysis only: emit refuses it).
+    scaling: Literal["row", "matrix", "split"] = "row"
     # "shift": x+ = F x + G w.  "delta": x+ = x + ((F - I) x + G w), with
     # (F - I) stored at a finer scale: better when poles sit near z = 1.
     realization: Literal["shift", "delta"] = "shift"
