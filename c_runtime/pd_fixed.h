@@ -29,6 +29,20 @@
  *               int64_t (never a left shift of a negative number); the
  *               caller guarantees |v| * 2^s < 2^63 (|v| < 2^31, s <= 31).
  *
+ * Innovation form ([fixed_point] scaling = "split"; quantize.py,
+ * fixedpoint.py "innovation form" and reference.run_fixed state the same)
+ * ------------------------------------------------------------------------
+ *  innovation   pd_innov(y, xs, d, &count) = sat32(y - xs * 2^d), exact in
+ *               int64 (|xs| 2^d < 2^62 for d <= 31), clamped and counted as
+ *               pd_sat: the operand after the heaters, in Q(f_T) (xs: the
+ *               state the sensor reads, d = f_T - f_x[s]).
+ *  exponent     a coefficient is a mantissa c (the table's word length) times
+ *               2^t, 0 <= t <= 32 - 16 for 16-bit tables: the product is
+ *               pd_mul(c * 2^t, x), with c * 2^t an exact int32 (|c| <= 2^15);
+ *               pd_mac_exp adds it mod 2^64 as pd_mac does (on ARMv6-M as
+ *               pd_mul16(c, x) * 2^t in uint64, the same value mod 2^64).
+ *               The accumulator bound above holds for c * 2^t.
+ *
  * Fast row form (used by the generated step; SAME VALUES as above)
  * -----------------------------------------------------------------
  * The generated step evaluates a row  x_i <- sat_w(x_i + round_shift(acc, s))
@@ -280,6 +294,30 @@ static inline uint64_t pd_mac(uint64_t acc, int32_t c, int32_t x)
 static inline uint64_t pd_mac16(uint64_t acc, int32_t c, int32_t x)
 {
     return acc + (uint64_t)pd_mul16(c, x);
+}
+
+/* acc + (c 2^t) x (mod 2^64), |c| <= 2^15, 0 <= t <= 16: a coefficient with
+ * an exponent (innovation form). c 2^t is an exact int32; on ARMv6-M the
+ * exact pd_mul16 product times 2^t, in uint64 (wrapping, the same value). */
+static inline uint64_t pd_mac_exp(uint64_t acc, int32_t c, unsigned t, int32_t x)
+{
+#if PD_SPLIT_MUL
+    return acc + ((uint64_t)pd_mul16(c, x) << t);
+#else
+    return acc + (uint64_t)pd_mul(c * ((int32_t)1 << t), x);
+#endif
+}
+
+/* sat32(y - xs 2^d), counted (innovation form), 0 <= d <= 31. The empty asm
+ * keeps the result an opaque int32, as in pd_sub_sat32 (else GCC multiplies
+ * the int64 difference: a 64 x 64-bit product per use instead of SMLAL). */
+static inline int32_t pd_innov(int32_t y, int32_t xs, unsigned d, uint32_t *count)
+{
+    int32_t r = pd_sat((int64_t)y - pd_shl(xs, d), 32u, count);
+#if defined(__GNUC__)
+    __asm__("" : "+r"(r));
+#endif
+    return r;
 }
 
 /* acc + x 2^s (mod 2^64), 0 <= s <= 62: the delta term. */

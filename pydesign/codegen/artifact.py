@@ -168,7 +168,10 @@ class Artifact:
             acc_bound=np.array([md.acc_bound for md in self.modes], dtype=object),
             ambient_runtime=self.ambient_runtime, ambient_const=int(qd["ambient_const"]),
             estimate_index=self.estimate_index, realization=realization,
-            y_offset=self.y_offset, rounding=qd.get("rounding", "nearest"))
+            y_offset=self.y_offset, rounding=qd.get("rounding", "nearest"),
+            **({"split_coef": np.array(qd["split_coef"], dtype=np.int64),
+                "split_exp": np.array(qd["split_exp"], dtype=np.int64),
+                "nu_state": int(qd["nu_state"])} if "nu_state" in qd else {}))
 
     @property
     def y_offset(self) -> int:
@@ -252,6 +255,9 @@ def design_doc(result, files: dict, backend: str = "fixed") -> dict:
                       "dc_error_lsb": _dc_lsb(result),
                       # only when not the default: other documents stay byte-identical
                       **({"rounding": q.rounding} if getattr(q, "rounding", "nearest") != "nearest" else {}),
+                      # only with scaling "split": the innovation form's stored tables
+                      **({"nu_state": int(q.nu_state), "split_exp": q.split_exp,
+                          "split_coef": q.split_coef} if getattr(q, "nu_state", -1) >= 0 else {}),
                       # only when set: documents without an offset stay byte-identical
                       **({"y_offset": int(q.y_offset), "y_offset_degC": float(mdl.sensor_offset)}
                          if q.y_offset else {})},

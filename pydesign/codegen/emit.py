@@ -103,6 +103,21 @@ def _g(x) -> str:
 
 
 # ------------------------------------------------------------- validation
+def stored_tables(q) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(stored, effective, exponent)``: the coefficient table the step
+    stores (M, n, nv), the integers it multiplies (``stored << exponent``)
+    and the exponents (n, nv). Without ``scaling = "split"`` all three are
+    ``q.coef`` and zeros; with it the innovation form's mantissas
+    (quantize.py, pd_fixed.h "Innovation form")."""
+    if getattr(q, "nu_state", -1) >= 0:
+        from ..core.quantize import split_effective
+
+        return (np.asarray(q.split_coef, dtype=np.int64), split_effective(q.split_coef, q.split_exp),
+                np.asarray(q.split_exp, dtype=np.int64))
+    c = np.asarray(q.coef, dtype=np.int64)
+    return c, c, np.zeros(c.shape[1:], dtype=np.int64)
+
+
 def _validate(result) -> None:
     """Independent re-checks of everything the C code relies on, so that a
     wrong table can never become undefined behaviour in the firmware."""
@@ -111,9 +126,7 @@ def _validate(result) -> None:
         raise DesignError(f"prefix {p!r} is not a C identifier")
     if p == RUNTIME_HEADER[:-2]:
         raise DesignError(f"prefix {p!r} would overwrite the runtime header {RUNTIME_HEADER}; choose another")
-    if getattr(q, "nu_state", -1) >= 0:
-        raise DesignError('fixed_point.scaling = "split" is a Python analysis of the innovation form '
-                          '(reference.run_fixed, certify); no C step is generated for it yet')
+    mant, eff, sexp = stored_tables(q)
     M, n, nv = q.coef.shape
     m = q.n_heaters
     if not 1 <= M <= 255:
@@ -123,8 +136,12 @@ def _validate(result) -> None:
     if not (2 <= q.state_width <= 32 and 2 <= q.coef_width <= 32):
         raise DesignError(f"widths out of range: state {q.state_width}, coef {q.coef_width} (2..32)")
     lo, hi = int_range(q.coef_width)
-    if q.coef.min() < lo or q.coef.max() > hi:
+    if mant.min() < lo or mant.max() > hi:
         raise DesignError(f"a coefficient does not fit {q.coef_width} bits")
+    if sexp.min() < 0 or sexp.max() > (max(0, 32 - q.coef_width) if q.coef_width <= 16 else 0):
+        raise DesignError("a split exponent is outside 0..32 - coef_width (16-bit coefficients only)")
+    if q.nu_state >= 0 and not (0 <= q.nu_state < n and 0 <= int(q.f_T) - int(q.f_x[q.nu_state]) <= 31):
+        raise DesignError("the innovation needs 0 <= f_T - f_x[s] <= 31")
     if q.shift.min() < 1 or q.shift.max() > 62:
         raise DesignError("a row shift is outside 1..62")
     for j in range(n):
@@ -138,7 +155,7 @@ def _validate(result) -> None:
     vmax = operand_max(n, m + 2, q.state_width, None if q.ambient_runtime else q.ambient_const)
     for k in range(M):
         for i in range(n):
-            b = acc_bound(q.coef[k, i], vmax, int(q.shift[k, i]))
+            b = acc_bound(eff[k, i], vmax, int(q.shift[k, i]))
             if b > INT64_MAX:
                 raise DesignError(f"mode {k} row {i}: the int64 accumulator could overflow "
                                   f"(bound {b} > 2^63 - 1); reduce coef_width or the shift")
@@ -233,16 +250,18 @@ def step_plan(q) -> dict:
     w = int(q.state_width)
     delta = q.realization == "delta"
     vmax = operand_max(n, nv - n, w, None if q.ambient_runtime else q.ambient_const)
-    used = (np.asarray(q.coef) != 0).any(axis=0)          # (n, nv)
+    mant, eff, sexp = stored_tables(q)
+    used = (mant != 0).any(axis=0)          # (n, nv)
     rows, k = [], 0
     for i in range(n):
         js = [j for j in range(nv) if used[i, j]]
         terms = [(k + t, j) for t, j in enumerate(js)]
+        has_exp = any(int(sexp[i, j]) for j in js)     # pd_mac_exp terms: not an ARMv6-M half-word row
         k += len(js)
         shifts = {int(q.shift[md, i]) for md in range(M)}
         s = min(shifts)
         form = "B" if len(shifts) == 1 else "generic"
-        if form == "B" and w + s <= 62 and form_a_bound(q.coef[:, i], vmax, s, w, delta) <= INT64_MAX:
+        if form == "B" and w + s <= 62 and form_a_bound(eff[:, i], vmax, s, w, delta) <= INT64_MAX:
             form = "A"
         fast = form != "generic"
         t0 = row_init_a(s, w) if form == "A" else row_init_b(s)
@@ -255,17 +274,18 @@ def step_plan(q) -> dict:
             # offset by W = 65535 neg it stays in [0, 2^32) when
             # neg + pos <= 65536 (65536 * 65535 < 2^32), then it is summed in
             # uint32 (xa32), else it goes to the uint64 XB.
-            neg, pos = _neg_pos_sums([[int(q.coef[md, i, j]) >> 16 for j in js] for md in range(M)])
+            neg, pos = _neg_pos_sums([[int(mant[md, i, j]) >> 16 for j in js] for md in range(M)])
             split = True
             xa32 = neg + pos <= 65536
             W = 65535 * neg if xa32 else 0
         if fast and q.coef_width <= 16:
-            l1 = [sum(abs(int(q.coef[md, i, j])) for j in js) for md in range(M)]
-            neg, pos = _neg_pos_sums([[int(q.coef[md, i, j]) for j in js] for md in range(M)])
-            split = bool(js) and max(l1) <= 65535 and neg + pos <= 65536
+            l1 = [sum(abs(int(mant[md, i, j])) for j in js) for md in range(M)]
+            neg, pos = _neg_pos_sums([[int(mant[md, i, j]) for j in js] for md in range(M)])
+            split = bool(js) and max(l1) <= 65535 and neg + pos <= 65536 and not has_exp
             W = 65535 * neg
         wsh = W << 16 if q.coef_width > 16 else W    # the 32-bit rows add 2^16 (W + XA)
         rows.append({"index": i, "terms": terms, "shift": s, "fast": fast, "split": split, "form": form,
+                     "exp": [int(sexp[i, j]) for j in js], "has_exp": has_exp,
                      "init": f"UINT64_C({t0})" if fast else "", "W": f"{W}u", "xa32": xa32,
                      "init_split": f"UINT64_C({(t0 - wsh) % (1 << 64)})" if fast else ""})
     return {"rows": rows, "n_coef": k, "used": used}
@@ -306,23 +326,27 @@ def canonicalize(result) -> dict:
                        "qlo": str(urng[i][0]), "qhi": str(urng[i][1])})
     coef_bits = 16 if q.coef_width <= 16 else 32
     plan = step_plan(q)
+    mant = stored_tables(q)[0]
     modes = []
     for k in range(M):
-        rows = [{"coef": [c_int(c, coef_bits) for c in q.coef[k, i]],
+        rows = [{"coef": [c_int(c, coef_bits) for c in mant[k, i]],
                  "acc_bound": str(int(q.acc_bound[k, i]))} for i in range(n)]
-        table = [c_int(q.coef[k, r["index"], j], coef_bits) for r in plan["rows"] for _, j in r["terms"]]
-        tab = [int(q.coef[k, r["index"], j]) for r in plan["rows"] for _, j in r["terms"]]
+        table = [c_int(mant[k, r["index"], j], coef_bits) for r in plan["rows"] for _, j in r["terms"]]
+        tab = [int(mant[k, r["index"], j]) for r in plan["rows"] for _, j in r["terms"]]
         modes.append({"id": k, "name": comment_text(mdl.mode_names[k], 40), "macro": mode_macros[k],
                       "rows": rows, "shift": [str(int(s)) for s in q.shift[k]], "table": table,
                       "ch": [c_int(v >> 16, 16) for v in tab], "cl": [f"{v & 0xFFFF}u" for v in tab]})
-    op_names = [f"x{j}" for j in range(n)] + [f"u{j}" for j in range(m)] + ["y", "ambient"]
+    split_form = q.nu_state >= 0
+    op_names = [f"x{j}" for j in range(n)] + [f"u{j}" for j in range(m)] + ["nu" if split_form else "y", "ambient"]
     step_rows = [{"index": r["index"], "shift": r["shift"], "fast": r["fast"], "split": r["split"],
                   "form": r["form"],
                   "init": r["init"], "init_split": r["init_split"], "W": r["W"], "xa32": r["xa32"],
-                  "wide16": bool(r["fast"] and not r["split"] and r["terms"] and q.coef_width <= 16),
-                  "terms": [{"k": kk, "j": j} for kk, j in r["terms"]],
+                  "wide16": bool(r["fast"] and not r["split"] and r["terms"] and q.coef_width <= 16
+                                 and not r["has_exp"]),
+                  "terms": [{"k": kk, "j": j, "e": e} for (kk, j), e in zip(r["terms"], r["exp"])],
                   "t0": r["terms"][0][0] if r["terms"] else 0, "t1": r["terms"][-1][0] + 1 if r["terms"] else 0,
-                  "layout": " ".join(op_names[j] for _, j in r["terms"]) or "(none)"}
+                  "layout": " ".join(op_names[j] + (f"*2^{e}" if e else "") for (_, j), e in zip(r["terms"], r["exp"]))
+                  or "(none)"}
                  for r in plan["rows"]]
     # ARMv6-M: the operands split into 16-bit halves (the rows of the split
     # block: split rows, and with 16-bit coefficients the uint64 "wide16" ones,
@@ -355,7 +379,10 @@ def canonicalize(result) -> dict:
         "temp_one": c_int(1 << int(q.f_T), 64 if q.f_T >= 31 else 32),
         "temp_scale": scale(int(q.f_T)), "temp_lsb": _g(2.0 ** -int(q.f_T)),
         "fv": [str(int(f)) for f in q.fv],
-        "v_layout": ", ".join(t for t in (_span("x", n), _span("u", m), "y", "ambient") if t),
+        "v_layout": ", ".join(t for t in (_span("x", n), _span("u", m), "nu" if split_form else "y", "ambient")
+                              if t),
+        "innovation": ({"state": int(q.nu_state), "d": int(q.f_T) - int(q.f_x[q.nu_state])} if split_form
+                       else None),
         "states": [{"index": j, "name": comment_text(mdl.state_names[j], 40), "f": int(q.f_x[j]),
                     "lsb": _g(2.0 ** -int(q.f_x[j])), "bound": _g(q.state_bound[j]),
                     "err": _g(cert.error_bound[j])} for j in range(n)],

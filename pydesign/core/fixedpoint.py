@@ -22,6 +22,12 @@ An integer ``q`` in format Q(f) stands for ``q * 2**-f``.
   right shift when ``f_from > f_to``, exact multiplication by ``2**(f_to -
   f_from)`` otherwise, then saturation to ``w`` bits.
 
+Innovation form (``[fixed_point] scaling = "split"``, pd_fixed.h same
+section name): the operand after the heaters is :func:`innovation`
+``sat32(y - x_s 2**d)`` and a coefficient may carry an exponent, ``c *
+2**t`` (``|c| <= 2**15``, ``0 <= t <= 16``): an exact int32, so the product
+and the accumulator bound above are the contract's (``pd_mac_exp``).
+
 Fast row form and ARMv6-M split multiplies (``pd_fixed.h``, same section
 names): the generated step computes the SAME values as the contract with a
 wrapping uint64 accumulator and offsets (:func:`row_sat_a`,
@@ -82,6 +88,14 @@ def requantize(v: int, f_from: int, f_to: int, width: int) -> tuple[int, bool]:
     if f_from > f_to:
         return saturate(round_shift(int(v), f_from - f_to), width)
     return saturate(int(v) * (1 << (f_to - f_from)), width)
+
+
+def innovation(y: int, xs: int, d: int) -> tuple[int, bool]:
+    """``sat32(y - xs * 2**d)`` and whether it clamped (C: ``pd_innov``),
+    ``0 <= d <= 31``: the innovation operand of the split scaling."""
+    if not 0 <= d <= 31:
+        raise ValueError(f"innovation shift {d} outside 0..31")
+    return saturate(int(y) - int(xs) * (1 << d), 32)
 
 
 def operand_max(n_states: int, n_other: int, state_width: int, ambient_const: int | None = None) -> list[int]:

@@ -1558,7 +1558,7 @@ def split_tables(F, G, C, f_x, f_u, fT: int, ws: int, wc: int, delta: bool):
     fv = np.concatenate([f_x, np.asarray(f_u, dtype=np.int64), [fT, fT]]).astype(np.int64)
     nv = len(fv)
     cmax = (1 << (wc - 1)) - 1
-    t_cap = max(0, 32 - wc)
+    t_cap = 32 - wc if wc <= 16 else 0       # mantissa 2^t within int32; wider tables: no exponent
     vmax = operand_max(n, nv - n, ws)
     model = np.array([j != jn for j in range(nv)])
     mant = np.zeros((M, n, nv), dtype=np.int64)

@@ -26,7 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .fixedpoint import INT32_MAX, INT32_MIN, requantize, round_shift, saturate, saturate_array
+from .fixedpoint import INT32_MAX, INT32_MIN, innovation, requantize, round_shift, saturate, saturate_array
 from .quantize import Quantized
 
 ERR_MODE = -1
@@ -87,8 +87,8 @@ def run_fixed(q: Quantized, y0: int, modes: np.ndarray, u: np.ndarray,
 
     ``scaling = "split"`` (``q.nu_state >= 0``, quantize.py): the operand
     after the heaters is the innovation ``nu = sat32(y - x_s 2**(f_T -
-    f_x[s]))`` (a clamp counted) and the rows use ``split_coef <<
-    split_exp``; otherwise the same contract.
+    f_x[s]))`` (``fixedpoint.innovation``, a clamp counted) and the rows use
+    ``split_coef << split_exp``; otherwise the same contract.
     """
     modes = np.asarray(modes, dtype=np.int64)
     u = np.asarray(u, dtype=np.int64).reshape(len(modes), q.n_api_inputs)
@@ -109,7 +109,7 @@ def run_fixed(q: Quantized, y0: int, modes: np.ndarray, u: np.ndarray,
 
         coef = split_effective(q.split_coef, q.split_exp)
         s_y = int(q.nu_state)
-        nu_sc = 1 << (q.f_T - int(q.f_x[s_y]))
+        nu_d = q.f_T - int(q.f_x[s_y])
     else:
         coef = q.coef.astype(np.int64)
     shift = q.shift.astype(np.int64)
@@ -133,7 +133,7 @@ def run_fixed(q: Quantized, y0: int, modes: np.ndarray, u: np.ndarray,
         if off and sat_y[k]:
             sat += 1
         if split:
-            v[n + m], c = saturate(int(y[k]) - int(x[s_y]) * nu_sc, 32)
+            v[n + m], c = innovation(int(y[k]), int(x[s_y]), nu_d)
             sat += int(c)
         v[n + m + 1] = u[k, m] if q.ambient_runtime else amb_const
         acc = coef[mk] @ v
