@@ -2,13 +2,15 @@
 both realizations, coefficients rounded to nearest or DC-preserving
 (``fixed_point.rounding = "dc"``), with one shift per row (``scaling =
 "row"``) or the innovation form with the model and the gain part of each
-row scaled separately (``scaling = "split"``, quantize.py; Python analysis
-only, no C yet), printed as a table.
+row scaled separately (``scaling = "split"``, quantize.py / pd_fixed.h
+"Innovation form"), printed as a table.
 
 Run:  .venv/bin/python bench/bench_quant16.py [--config examples/fuser.toml] [--coef-bits 16]
 (about 60 s; the Cortex-M instruction counts are ``bench/bench_target.py`` /
 ``pydesign target-report``: the DC-preserving tables keep the shifts, the
-zero pattern and the step plan, so the step is the same code).
+zero pattern and the step plan, so the step is the same code; the split
+scaling computes the innovation once per step and shifts the exponent
+terms' mantissas).
 
 Columns: certified fixed-vs-float estimate bound and the adversarial
 search's maximum [degC] (their ratio); the largest per-mode held bound; max

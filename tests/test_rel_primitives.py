@@ -225,6 +225,27 @@ def test_mac_shl(crt, acc, x, s):
 
 
 @SETTINGS
+@given(acc=edge(0, U64), c=C16, t=st.integers(0, 16), x=I32)
+def test_mac_exp(crt, acc, c, t, x):
+    """Innovation form: acc + (c 2^t) x mod 2^64 for a 16-bit mantissa."""
+    need("pd_mac_exp")
+    _, lib = crt
+    assert lib.pd_mac_exp(acc, c, t, x) == o_wrap64(fx(acc, 66) + ((fx(c, 32) << t) * fx(x, 32)))
+
+
+@SETTINGS
+@given(y=I32, xs=I32, d=st.integers(0, 31), c0=edge(0, 0xFFFFFFFF))
+def test_innov(crt, y, xs, d, c0):
+    """pd_innov(y, xs, d) == sat32(y - xs 2^d) (apytypes SAT), counted."""
+    need("pd_innov")
+    ffi, lib = crt
+    cnt = ffi.new("uint32_t *", c0)
+    r, clamped = o_sat(y - o_shl(xs, d), 32)
+    assert lib.pd_innov(y, xs, d, cnt) == r
+    assert cnt[0] == min(c0 + clamped, 0xFFFFFFFF)
+
+
+@SETTINGS
 @given(data=st.data(), w=st.integers(2, 32))
 def test_row_sat_form_a(crt, data, w):
     """Form A: accumulator started at T0 = 2^(w-1+s) + 2^(s-1), w + s <= 62,

@@ -23,8 +23,8 @@ resolves them much more finely.
 where ``v[j]`` is in Q(fv[j]) and the coefficient ``coef[k,i,j]`` stands
 for ``coef * 2**(fv[j] - f_x[i] - shift[k,i])``. All rows use the old state.
 
-``scaling = "split"`` (innovation form, :func:`split_tables`; Python
-analysis only, ``emit`` refuses it): with a sensor that reads one state
+``scaling = "split"`` (innovation form, :func:`split_tables`; C side:
+``pd_fixed.h`` "Innovation form", ``emit``): with a sensor that reads one state
 (``C = e_s``, ``f_x[s] <= f_T``) the operand ``y`` is replaced by the
 innovation ``nu = sat32(y - x_s 2**(f_T - f_x[s]))`` (Q(f_T), exact, a clamp
 counted) and the state columns hold ``Phi_k`` (``Phi_k - I``, delta) instead
@@ -35,8 +35,9 @@ the gain coefficient is a ``coef_bits`` mantissa times ``2**split_exp[i, j]``
 significant bits next to a large gain. ``coef`` then holds the EQUIVALENT
 integer table on ``[xa, u, y, a]`` (exact while ``nu`` does not clamp;
 ``F_hat``, ``G_hat``, the certificate and the error system are computed
-from it); ``split_coef`` / ``split_exp`` are what such a step would store
-and ``reference.run_fixed`` runs them bit-exactly, clamp of ``nu`` included.
+from it); ``split_coef`` / ``split_exp`` are what the generated step
+stores and multiplies, and ``reference.run_fixed`` runs them bit-exactly,
+clamp of ``nu`` included.
 """
 from __future__ import annotations
 

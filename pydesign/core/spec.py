@@ -340,8 +340,9 @@ class FixedPoint(_Strict):
     state_bits: int = Field(default=32, ge=8, le=32)
     coef_bits: int = Field(default=32, ge=4, le=32)
     # "row": one shift per row; "matrix": one per matrix; "split"
-    # (quantize.py, innovation form): the model part and the gain part of
-    # each row scaled separately (Python analysis only: emit refuses it).
+    # (quantize.py, pd_fixed.h "Innovation form"): the innovation y - x_s as
+    # an operand and the model part and the gain part of each row scaled
+    # separately (the sensor must read one state, C = e_s).
     scaling: Literal["row", "matrix", "split"] = "row"
     # "shift": x+ = F x + G w.  "delta": x+ = x + ((F - I) x + G w), with
     # (F - I) stored at a finer scale: better when poles sit near z = 1.
