@@ -254,9 +254,14 @@ def step_plan(q) -> dict:
     used = (mant != 0).any(axis=0)          # (n, nv)
     rows, k = [], 0
     for i in range(n):
-        js = [j for j in range(nv) if used[i, j]]
+        # terms with an exponent (pd_mac_exp) last: the ARMv6-M half-word
+        # loop covers the others (t0..t1), the step adds these after it
+        js = [j for j in range(nv) if used[i, j] and not sexp[i, j]]
+        jx = [j for j in range(nv) if used[i, j] and sexp[i, j]]
+        n_plain = len(js)
+        has_exp = bool(jx)
+        js = js + jx
         terms = [(k + t, j) for t, j in enumerate(js)]
-        has_exp = any(int(sexp[i, j]) for j in js)     # pd_mac_exp terms: not an ARMv6-M half-word row
         k += len(js)
         shifts = {int(q.shift[md, i]) for md in range(M)}
         s = min(shifts)
@@ -279,13 +284,14 @@ def step_plan(q) -> dict:
             xa32 = neg + pos <= 65536
             W = 65535 * neg if xa32 else 0
         if fast and q.coef_width <= 16:
-            l1 = [sum(abs(int(mant[md, i, j])) for j in js) for md in range(M)]
-            neg, pos = _neg_pos_sums([[int(mant[md, i, j]) for j in js] for md in range(M)])
-            split = bool(js) and max(l1) <= 65535 and neg + pos <= 65536 and not has_exp
+            jp = js[:n_plain]
+            l1 = [sum(abs(int(mant[md, i, j])) for j in jp) for md in range(M)]
+            neg, pos = _neg_pos_sums([[int(mant[md, i, j]) for j in jp] for md in range(M)])
+            split = bool(jp) and max(l1) <= 65535 and neg + pos <= 65536
             W = 65535 * neg
         wsh = W << 16 if q.coef_width > 16 else W    # the 32-bit rows add 2^16 (W + XA)
         rows.append({"index": i, "terms": terms, "shift": s, "fast": fast, "split": split, "form": form,
-                     "exp": [int(sexp[i, j]) for j in js], "has_exp": has_exp,
+                     "exp": [int(sexp[i, j]) for j in js], "has_exp": has_exp, "n_plain": n_plain,
                      "init": f"UINT64_C({t0})" if fast else "", "W": f"{W}u", "xa32": xa32,
                      "init_split": f"UINT64_C({(t0 - wsh) % (1 << 64)})" if fast else ""})
     return {"rows": rows, "n_coef": k, "used": used}
@@ -341,23 +347,24 @@ def canonicalize(result) -> dict:
     step_rows = [{"index": r["index"], "shift": r["shift"], "fast": r["fast"], "split": r["split"],
                   "form": r["form"],
                   "init": r["init"], "init_split": r["init_split"], "W": r["W"], "xa32": r["xa32"],
-                  "wide16": bool(r["fast"] and not r["split"] and r["terms"] and q.coef_width <= 16
-                                 and not r["has_exp"]),
+                  "wide16": bool(r["fast"] and not r["split"] and r["n_plain"] and q.coef_width <= 16),
                   "terms": [{"k": kk, "j": j, "e": e} for (kk, j), e in zip(r["terms"], r["exp"])],
-                  "t0": r["terms"][0][0] if r["terms"] else 0, "t1": r["terms"][-1][0] + 1 if r["terms"] else 0,
+                  "t0": r["terms"][0][0] if r["terms"] else 0,
+                  "t1": r["terms"][r["n_plain"] - 1][0] + 1 if r["n_plain"] else 0,
                   "layout": " ".join(op_names[j] + (f"*2^{e}" if e else "") for (_, j), e in zip(r["terms"], r["exp"]))
                   or "(none)"}
                  for r in plan["rows"]]
     # ARMv6-M: the operands split into 16-bit halves (the rows of the split
     # block: split rows, and with 16-bit coefficients the uint64 "wide16" ones,
     # which loop over an operand-index table, _op, into the halves array)
-    split_ops = sorted({t["j"] for r in step_rows if r["split"] or r["wide16"] for t in r["terms"]})
+    split_ops = sorted({t["j"] for r in step_rows if r["split"] or r["wide16"] for t in r["terms"] if not t["e"]})
     slot = {j: 2 * i for i, j in enumerate(split_ops)}
     op_table = [0] * plan["n_coef"]
     for r in step_rows:
         if (r["split"] or r["wide16"]) and q.coef_width <= 16:
             for t in r["terms"]:
-                op_table[t["k"]] = slot[t["j"]]
+                if not t["e"]:
+                    op_table[t["k"]] = slot[t["j"]]
     delta_ops = {r["index"] for r in step_rows} if q.realization == "delta" else set()
     used_ops = sorted({t["j"] for r in step_rows for t in r["terms"]} | delta_ops)
 
