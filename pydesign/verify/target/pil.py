@@ -153,7 +153,10 @@ def macs_per_step(art) -> dict:
     ``union`` = coefficients non-zero in some mode (what the generated step
     multiplies), ``per_mode`` = non-zero coefficients of each mode,
     ``max`` = the largest of those (the lower bound of the worst mode)."""
-    coef = np.array([md.coef for md in art.modes])
+    qd = art.doc["quantized"]
+    # the innovation form (scaling "split") stores and multiplies its own
+    # mantissa table; ``coef`` is then the equivalent table on [x, u, y, a]
+    coef = np.array(qd["split_coef"]) if "split_coef" in qd else np.array([md.coef for md in art.modes])
     nz = coef != 0
     per_mode = [int(m.sum()) for m in nz]
     return {"dense": int(coef.shape[1] * coef.shape[2]), "union": int(nz.any(axis=0).sum()),
