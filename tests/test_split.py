@@ -107,3 +107,29 @@ def test_split_needs_a_sensor_that_reads_one_state():
     for C in ([[0.5, 0.5]], [[0.0, 0.98]], [[1.0, 0.0], [0.0, 1.0]]):
         with pytest.raises(DesignError):
             quantize.sensor_state(np.array(C))
+
+
+@pytest.mark.slow
+def test_split_m4_cost_within_10_percent_of_row(split_dc, tmp_path):
+    """Issue 12: the step's Cortex-M4 instruction count (in range and the
+    worst case over the saturating path) grows by at most 10 % over the
+    same design with one shift per row, and the PIL build is bit-exact."""
+    from pydesign.codegen import emit
+    from pydesign.verify import target
+    from pydesign.verify.target.target_report import report
+
+    if target.toolchain_missing() or target.emulator_missing():
+        pytest.skip(str(target.toolchain_missing() or target.emulator_missing()))
+    row = pipeline.build(EXAMPLE, coef_bits=16, realization="delta", rounding="dc")
+
+    def worst(res, name):
+        out = emit.write(res, tmp_path / name)
+        lines = report(out, "cortex-m4", work_dir=tmp_path / (name + "_w"), pil_steps=500)
+        assert any(ln.startswith("pil check") and "PASS" in ln for ln in lines), lines
+        w = [ln for ln in lines if ln.startswith("worst case")][0]
+        inr = [ln for ln in lines if ln.startswith("step cost")][0]
+        return int(inr.split(":")[1].split("..")[1].split()[0]), int(w.split(":")[1].split()[0])
+
+    s_in, s_worst = worst(split_dc, "split")
+    r_in, r_worst = worst(row, "row")
+    assert s_in <= 1.1 * r_in and s_worst <= 1.1 * r_worst, (s_in, s_worst, r_in, r_worst)
