@@ -245,7 +245,12 @@ class _AugEllipsoid:
         K = len(self.R)
         from .quantize import STRUCTURED_ELLIPSOID_MIN_STATES
 
-        self.structured = n2 >= STRUCTURED_ELLIPSOID_MIN_STATES
+        # the threshold counts the observer's states, as for the state
+        # bound (its cvxpy KKT is what grows too large): the error system of
+        # a 5-state observer (2n = 10) solved by the structured solver gave
+        # 1.86 degC where cvxpy + CLARABEL gives 0.41 at the same ``lam``
+        # (its shape is optimised only roughly; 2026-12-17)
+        self.structured = es.n >= STRUCTURED_ELLIPSOID_MIN_STATES
         if self.structured:     # quantize.structured_ellipsoid: no GB-sized cvxpy KKT
             return
         Q = cp.Variable((n2, n2), symmetric=True)
