@@ -48,7 +48,9 @@ def worst_cases(result, restarts: int = 1):
     q, mdl = result.quantized, result.model
     lo, hi = quantize.input_box(mdl)
     N = rc.horizon(q.F, tol=1e-5)
-    return [rc.worst_case(q.F, q.G, lo, hi, mdl.sensor.lo, mdl.sensor.hi, i, s, N, restarts=restarts)
+    # the observer's inputs (readings minus the sensor offset), start included
+    y_lo, y_hi = quantize.y_range(mdl)
+    return [rc.worst_case(q.F, q.G, lo, hi, y_lo, y_hi, i, s, N, restarts=restarts)
             for i in range(q.n_states) for s in (1, -1)]
 
 
@@ -68,11 +70,14 @@ def adversarial(tmp_path_factory):
 
 def float_states(q, y0, modes, w):
     """States (N + 1, n) of the float observer (``reference.run_float``)
-    from ``y0 * 1`` on the physical inputs ``w`` (N, m + 2) = [u, y, a]."""
+    from ``y0 * 1`` on the physical inputs ``w`` (N, m + 2) = [u, y, a],
+    ``y0`` and ``y`` the observer's inputs (the readings minus the sensor
+    offset: ``run_float`` takes readings)."""
     from pydesign.core.reference import run_float
 
     m = q.n_heaters
-    return run_float(q, y0, modes, w[:, :m], w[:, m], w[:, m + 1])[1]
+    off = int(q.y_offset) * 2.0 ** -q.f_T
+    return run_float(q, y0 + off, modes, w[:, :m], w[:, m] + off, w[:, m + 1])[1]
 
 
 def ratios(result, wcs):
@@ -120,7 +125,9 @@ def test_worst_case_in_c_never_saturates(adversarial, tmp_path, name):
         pytest.fail(why)
     out, result, wcs = adversarial(name)
     q, mdl, cert = result.quantized, result.model, result.certificate
-    trajs = [rc.to_api(q, mdl, w) for w in wcs]
+    # the C API takes readings: the observer's inputs plus the sensor offset
+    off = int(q.y_offset)
+    trajs = [(y0 + off, modes, u, y + off) for y0, modes, u, y in (rc.to_api(q, mdl, w) for w in wcs)]
     exe = rc.build_vectors_driver(out, tmp_path / "vec", cc="gcc", sanitize=sanitize)
     rep = rc.replay(exe, out, trajs, tmp=tmp_path)
     assert rep.returncode == 0 and rep.stderr == "", rep.stderr[-2000:]
@@ -133,10 +140,10 @@ def test_worst_case_in_c_never_saturates(adversarial, tmp_path, name):
         tr = run_fixed(q, y0, modes, u, y)
         assert tr.sat_count == 0
         # the float observer on exactly the inputs the C saw
-        wq = np.column_stack([u[:, :q.n_heaters] * np.ldexp(1.0, -q.f_u.astype(int)), y * 2.0 ** -q.f_T,
+        wq = np.column_stack([u[:, :q.n_heaters] * np.ldexp(1.0, -q.f_u.astype(int)), (y - off) * 2.0 ** -q.f_T,
                               (u[:, q.n_heaters] * 2.0 ** -q.f_T) if q.ambient_runtime
                               else np.full(len(y), q.ambient_const * 2.0 ** -q.f_T)])
-        xf = float_states(q, y0 * 2.0 ** -q.f_T, modes, wq)
+        xf = float_states(q, (y0 - off) * 2.0 ** -q.f_T, modes, wq)
         err = np.abs(tr.x * lsb - xf).max(axis=0)
         assert np.all(err <= cert.error_bound), (err, cert.error_bound)
         cap = (2.0 ** (q.state_width - 1) - 1) * lsb
