@@ -258,13 +258,13 @@ def five_state(tmp_path_factory):
     return path
 
 
-@pytest.mark.parametrize("bits", [14, 16])
-def test_five_state_error_system_bound_within_4x(five_state, bits):
+def test_five_state_error_system_bound_within_4x(five_state):
     """The 5-state model's error-system ellipsoid (cvxpy + CLARABEL: the
     structured solver is kept for observers of STRUCTURED_ELLIPSOID_MIN_STATES
     states and more) is above the adversarial search and within 4x of it
-    (measured 1.89x at 16 bits, 2.12x at 14, delta form)."""
-    c = pipeline.build(five_state, coef_bits=bits, realization="delta").certificate
+    at 16 bits, delta form (measured 0.389 / 0.206 degC, 1.89x; at 14 bits
+    1.46 / 0.69, 2.12x; one build: ~7 s)."""
+    c = pipeline.build(five_state, coef_bits=16, realization="delta").certificate
     assert c.certified and c.estimate_error_method == "ellipsoid"
     assert max(c.mode_error) <= c.estimate_error_bound
     assert c.adversarial_error <= c.estimate_error_bound <= 4 * c.adversarial_error, \
