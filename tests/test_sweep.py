@@ -42,9 +42,8 @@ def run_cli(*args, timeout=600):
                           text=True, env=env, timeout=timeout, cwd=ROOT)
 
 
-@pytest.fixture(scope="module")
-def swept(tmp_path_factory):
-    out = tmp_path_factory.mktemp("sweep") / "out"
+def _sweep_small_grid(folder):
+    out = folder / "out"
     r = run_cli("sweep", FUSER, "--out", out, "--no-progress", *GRID_ARGS)
     assert r.returncode == 0, r.stderr[-3000:]
     doc = json.loads((out / "results.json").read_text(), parse_constant=lambda c: pytest.fail(f"JSON {c}"))
@@ -52,8 +51,14 @@ def swept(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def group():
-    return sweep.design_group(FUSER.read_text(), FUSER.name, 1.0)
+def swept(shared):
+    """The small grid's sweep (a few minutes of CPU): once per test run."""
+    return shared("sweep_small_grid", _sweep_small_grid)
+
+
+@pytest.fixture(scope="module")
+def group(shared):
+    return shared("sweep_group_1", lambda _: sweep.design_group(FUSER.read_text(), FUSER.name, 1.0))
 
 
 # --------------------------------------------------------------- end to end
@@ -175,9 +180,9 @@ def test_batch_engine_is_bit_exact_with_the_reference_model(group):
     qs = []
     for real in ("shift", "delta"):
         for cb, sb in ((10, 32), (12, 16), (16, 24), (32, 32), (16, 16)):
-            r, why = sweep.quantize_point(spec, group, real, cb, sb)
-            assert r is not None, why
-            qs.append(r.quantized)
+            q, why = sweep.quantize_only(spec, group, real, cb, sb)   # the engine needs no certificate
+            assert q is not None, why
+            qs.append(q)
     grid = sweep.Grid(noise=(0.5,), adc_bits=(10,), datasets=2, steps=1200)
     tr = sweep.make_trajectories(group.sampled.model, grid)
     w, y0 = sweep.int_inputs(qs[0], tr)
@@ -203,8 +208,7 @@ def test_batch_engine_is_bit_exact_with_the_reference_model(group):
 
 def test_float_references_of_the_engine(group):
     spec, _ = _spec.load(FUSER)
-    r, _ = sweep.quantize_point(spec, group, "delta", 32, 32)
-    q = r.quantized
+    q, _ = sweep.quantize_only(spec, group, "delta", 32, 32)
     grid = sweep.Grid(noise=(0.1,), adc_bits=(12,), datasets=1, steps=800)
     tr = sweep.make_trajectories(group.sampled.model, grid)
     w, y0 = sweep.int_inputs(q, tr)
@@ -277,8 +281,9 @@ def test_settling_times():
 # ---------------------------------------------------------------- Dask
 def test_dask_cluster_gives_the_same_results_as_local(tmp_path):
     distributed = pytest.importorskip("dask.distributed")
-    grid = sweep.Grid(coef_bits=(12, 16), state_bits=(32,), speeds=(1.0, INFEASIBLE), noise=(0.5,), adc_bits=(12,),
-                      datasets=1, steps=1500, chunk=2)
+    # one word length, one point per task: each speed still splits into several tasks
+    grid = sweep.Grid(coef_bits=(16,), state_bits=(32,), speeds=(1.0, INFEASIBLE), noise=(0.5,), adc_bits=(12,),
+                      datasets=1, steps=1500, chunk=1)
     local = sweep.run_sweep(FUSER, grid, workers=1, progress=False, verify=False)
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
                                   dashboard_address=None) as cluster:

@@ -26,12 +26,12 @@ from .batch import simulate_batch
 from .datasets import exact_plant_error, int_inputs, make_trajectories, simulate_plant
 from .engine import SweepResult, run_sweep
 from .grid import DITHER_MIN, FIELDS, REALIZATIONS, ROUNDOFF_FACTOR, Grid
-from .points import build_point, design_group, noise_gain_per_mode, quantize_point
+from .points import build_point, design_group, noise_gain_per_mode, quantize_only, quantize_point
 from .recommend import CONFIG_KEYS, recommend, verify_recommendation
 from .report import build_report, comparable, results_doc, write_outputs
 
 __all__ = ["CONFIG_KEYS", "DITHER_MIN", "FIELDS", "REALIZATIONS", "ROUNDOFF_FACTOR", "Grid", "SweepResult",
            "build_point", "build_report", "cli_sweep", "comparable", "design_group", "exact_plant_error", "int_inputs",
-           "make_trajectories", "noise_gain_per_mode", "quantize_point", "recommend", "results_doc",
+           "make_trajectories", "noise_gain_per_mode", "quantize_only", "quantize_point", "recommend", "results_doc",
            "run_sweep", "simulate_batch", "simulate_plant", "summary_table", "verify_recommendation",
            "write_outputs"]

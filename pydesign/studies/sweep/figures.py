@@ -6,7 +6,7 @@ import numpy as np
 from .batch import simulate_batch
 from .datasets import int_inputs
 from .engine import SweepResult, _nominal, _rows
-from .points import quantize_point
+from .points import quantize_only
 
 
 def trace_picks(res: SweepResult) -> tuple:
@@ -58,13 +58,14 @@ def _trace_figure(res: SweepResult, nom: dict):
     sw = np.flatnonzero(np.diff(tr.modes[0, :L]) != 0) + 1
     errs = []
     for (label, s), (ax, ax2) in zip(picks, axs):
-        r, why = quantize_point(spec, res.groups[s], real, cb, sb)
-        if r is None:
+        # the points were certified by the sweep; the traces need the coefficients only
+        q, why = quantize_only(spec, res.groups[s], real, cb, sb)
+        if q is None:
             ax.set_title(f"{label}: speed {s:g}: {why}")
             continue
-        w, y0 = int_inputs(r.quantized, tr)
-        run = simulate_batch([r.quantized], tr.modes, w, y0)
-        est = np.ldexp(run.est[0, 0, :L].astype(float), -r.quantized.f_T)
+        w, y0 = int_inputs(q, tr)
+        run = simulate_batch([q], tr.modes, w, y0)
+        est = np.ldexp(run.est[0, 0, :L].astype(float), -q.f_T)
         err = est - tr.theta[0, :L]
         errs.append(err)
         ax.plot(t, tr.y[0, :L], color="0.6", lw=0.6, label="sensor y (lagged, noisy)")

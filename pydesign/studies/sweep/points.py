@@ -1,5 +1,6 @@
 """One sweep point: design per speed (:func:`design_group`), quantize and
-certify (:func:`quantize_point`), then measure on the trajectories
+certify (:func:`quantize_point`; :func:`quantize_only` without the
+certificate), then measure on the trajectories
 (:func:`run_chunk`, the worker task) -- pole displacement, roundoff
 (measured vs the Mullis-Roberts prediction, :func:`roundoff_per_mode`),
 sensor-noise gain, settling, and optionally the target costs.
@@ -99,6 +100,27 @@ def design_group(spec_text: str, spec_name: str, speed: float) -> Group:
                  seconds=time.perf_counter() - t0)
 
 
+def quantize_only(spec, group: Group, realization: str, coef_bits: int, state_bits: int):
+    """Quantize one point of a feasible group, without the certificate.
+    Returns ``(Quantized, scaled spec)`` or ``(None, reason)`` if
+    quantization fails. For callers that only simulate a point the sweep
+    has already certified (the trace figure, engine tests): the certificate
+    (exact check, error bounds, adversarial search) is most of a point's
+    cost."""
+    from ...core import quantize as _quantize
+
+    sp = speed_spec(spec, group.speed, coef_bits=int(coef_bits), state_bits=int(state_bits),
+                    realization=realization)
+    sampled, des = group.sampled, group.design
+    heater_bits = [h.frac_bits for h in sp.thermal.heaters] if sp.thermal else \
+        [s.frac_bits for s in sp.statespace.inputs]
+    try:
+        q = _quantize.quantize(sampled, des, sp.fixed_point, heater_bits, state_bound=group.bound)
+    except DesignError as e:
+        return None, str(e)
+    return q, sp
+
+
 def quantize_point(spec, group: Group, realization: str, coef_bits: int, state_bits: int):
     """Quantize + exactly certify one point of a feasible group. Returns
     ``(PipelineResult, None)`` or ``(None, reason)`` if quantization fails."""
@@ -106,16 +128,12 @@ def quantize_point(spec, group: Group, realization: str, coef_bits: int, state_b
     from ...core import pipeline as _pipeline
     from ...core import quantize as _quantize
 
-    sp = speed_spec(spec, group.speed, coef_bits=int(coef_bits), state_bits=int(state_bits),
-                    realization=realization)
+    q, sp_or_why = quantize_only(spec, group, realization, coef_bits, state_bits)
+    if q is None:
+        return None, sp_or_why
+    sp = sp_or_why
     sampled, des = group.sampled, group.design
     mdl = sampled.model
-    heater_bits = [h.frac_bits for h in sp.thermal.heaters] if sp.thermal else \
-        [s.frac_bits for s in sp.statespace.inputs]
-    try:
-        q = _quantize.quantize(sampled, des, sp.fixed_point, heater_bits, state_bound=group.bound)
-    except DesignError as e:
-        return None, str(e)
     cert = _certify.certify(q, des.P, mdl.mode_names, _quantize.input_box(mdl))
     h = hashlib.sha256(sp.model_dump_json().encode()).hexdigest()
     return _pipeline.PipelineResult(spec_hash=h, spec_name=sp.name, prefix=sp.c.prefix, model=mdl,
