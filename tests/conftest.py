@@ -60,12 +60,66 @@ SLOW_TESTS = frozenset({
 })
 
 
+# Modules run first (each module stays contiguous, so its module fixtures are
+# built once): the longest serial chains of the suite -- the sweep's small
+# grid (minutes of CPU) before the tests that read it, the polytope search,
+# the wheel's venv -- start at once instead of in the last third of the
+# collection; worksteal balances the rest from the other end. (measured
+# 2026-12-17: the sweep fixture alone ~200 s of CPU)
+FIRST_MODULES = ("test_sweep", "test_rel_bounds", "test_wheel")
+
+
 def pytest_collection_modifyitems(config, items):
     slow = pytest.mark.slow
     for item in items:
         path = Path(str(item.fspath))
         if path.stem in SLOW_MODULES or f"{path.name}::{item.originalname}" in SLOW_TESTS:
             item.add_marker(slow)
+    rank = {m: i for i, m in enumerate(FIRST_MODULES)}
+    items.sort(key=lambda it: rank.get(Path(str(it.fspath)).stem, len(rank)))   # stable: file order otherwise
+
+
+def shared_across_workers(tmp_path_factory, name: str, compute):
+    """``compute(folder)`` once per test run, whatever the number of
+    pytest-xdist workers: the first worker to ask computes it (in
+    ``folder``, a fresh directory under the run's shared temporary root)
+    and pickles the value; the others wait on a file lock and unpickle it.
+    For the expensive module fixtures (a sweep, a wheel, worst-case
+    searches): worksteal may move tests of one module to another worker,
+    which would otherwise build the fixture again."""
+    import fcntl
+    import pickle
+
+    root = tmp_path_factory.getbasetemp()
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        root = root.parent              # the basetemp of every worker of this run
+    shared = root / "shared"
+    shared.mkdir(exist_ok=True)
+    data = shared / f"{name}.pickle"
+    with open(shared / f"{name}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        try:
+            if data.is_file():
+                return pickle.loads(data.read_bytes())
+            folder = shared / name
+            if folder.exists():         # a worker that failed to compute it
+                import shutil
+
+                shutil.rmtree(folder)
+            folder.mkdir()
+            value = compute(folder)
+            tmp = data.with_suffix(".tmp")
+            tmp.write_bytes(pickle.dumps(value))
+            tmp.replace(data)
+            return value
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
+
+
+@pytest.fixture(scope="session")
+def shared(tmp_path_factory):
+    """``shared(name, compute)``: :func:`shared_across_workers`."""
+    return lambda name, compute: shared_across_workers(tmp_path_factory, name, compute)
 
 
 @pytest.fixture(scope="session")

@@ -324,6 +324,92 @@ def worst_case(F, G, lo, hi, y_lo, y_hi, state: int, sign: int, N: int, iters: i
     return WorstCase(state, sign, v, y0, sig, w)
 
 
+def worst_cases_all(F, G, lo, hi, y_lo, y_hi, N: int, iters: int = 12, seed: int = 0,
+                    restarts: int = 1) -> list:
+    """:func:`worst_case` for every state and both signs, ``[(state 0, +1),
+    (0, -1), (1, +1), ...]``, the searches run side by side: the same
+    starts, the same greedy maximum-principle sweeps and stopping rule per
+    search, but one Python loop over the time steps for all of them (the
+    per-step loops are the search's cost). Values agree with
+    :func:`worst_case` up to float rounding (test_rel_bounds compares)."""
+    M, n, _ = F.shape
+    wc, half = (lo + hi) / 2, (hi - lo) / 2
+    pairs = [(i, s) for i in range(n) for s in (1, -1)]
+    P = len(pairs)
+    c_end = np.zeros((P, n))
+    for p, (i, s) in enumerate(pairs):
+        c_end[p, i] = s
+    FT = np.transpose(F, (0, 2, 1))
+    GT = np.transpose(G, (0, 2, 1))
+
+    def values(sig, ce):
+        """Batched _value: sig (S, N), ce (S, n) -> v (S,), C (S, N + 1, n), y0 (S,)."""
+        S = len(sig)
+        C = np.empty((S, N + 1, n))
+        C[:, N] = ce
+        for t in range(N - 1, -1, -1):
+            C[:, t] = (FT[sig[:, t]] @ C[:, t + 1, :, None])[..., 0]
+        V = np.einsum("stnd,stn->std", G[sig], C[:, 1:])
+        v = (V @ wc + np.abs(V) @ half).sum(axis=1)
+        s0 = C[:, 0].sum(axis=1)
+        y0 = np.where(s0 > 0, y_hi, y_lo)
+        return v + s0 * y0, C, y0
+
+    # the best constant mode per search (worst_case's first start)
+    const = np.stack([np.full(N, k) for k in range(M)])
+    vc = np.stack([values(const, np.repeat(c_end[p:p + 1], M, axis=0))[0] for p in range(P)])   # (P, M)
+    rng = np.random.default_rng(seed)
+    rand = [np.repeat(rng.integers(0, M, N // 40 + 1), 40)[:N] for _ in range(restarts - 1)]
+    sig = np.stack([const[int(np.argmax(vc[p]))] if r == 0 else rand[r - 1]
+                    for p in range(P) for r in range(restarts)])                     # (S, N)
+    ce = np.repeat(c_end, restarts, axis=0)
+    S = len(sig)
+    owner = np.repeat(np.arange(P), restarts)
+    best_v = np.full(P, -np.inf)
+    best_sig = np.zeros((P, N), dtype=sig.dtype)
+    best_y0 = np.zeros(P)
+    cur = np.full(S, -np.inf)
+    active = np.ones(S, dtype=bool)
+    for _ in range(iters):
+        idx = np.flatnonzero(active)
+        if not idx.size:
+            break
+        v, C, y0 = values(sig[idx], ce[idx])
+        for j, s_ in enumerate(idx):          # in start order: the first of equal values is kept
+            p = owner[s_]
+            if v[j] > best_v[p]:
+                best_v[p], best_sig[p], best_y0[p] = v[j], sig[s_], y0[j]
+        c = cur[idx]
+        stop = np.isfinite(c) & (v <= c + 1e-12 * np.abs(np.where(np.isfinite(c), c, 0.0)))
+        cur[idx] = v
+        active[idx[stop]] = False
+        go = ~stop
+        if not go.any():
+            break
+        idx, C, y0 = idx[go], C[go], y0[go]
+        Cn = np.ascontiguousarray(np.swapaxes(C[:, 1:], 0, 1))                  # (N, A, n), time first
+        GC = np.einsum("mdn,tan->tamd", GT, Cn)                                  # (N, A, M, d)
+        g = GC @ wc + np.abs(GC) @ half                                          # (N, A, M)
+        Gw = np.einsum("mnd,tamd->tamn", G, wc + np.where(GC > 0, half, -half))  # (N, A, M, n)
+        D = np.einsum("mkn,tan->tamk", FT, Cn)                                   # (N, A, M, n): F_k' c
+        x = np.repeat(y0[:, None], n, axis=1)
+        new = np.empty((len(idx), N), dtype=sig.dtype)
+        ar = np.arange(len(idx))
+        for t in range(N):
+            k = ((D[t] @ x[:, :, None])[..., 0] + g[t]).argmax(axis=1)
+            new[:, t] = k
+            x = (F[k] @ x[:, :, None])[..., 0] + Gw[t, ar, k]
+        sig[idx] = new
+    out = []
+    for p, (i, s) in enumerate(pairs):
+        sg = best_sig[p]
+        C = _costates(FT, sg, c_end[p])
+        V = np.einsum("tnd,tn->td", G[sg], C[1:])
+        w = wc + np.where(V > 0, half, -half)
+        out.append(WorstCase(i, s, float(best_v[p]), float(best_y0[p]), sg.copy(), w))
+    return out
+
+
 def horizon(F, tol: float = 1e-3, cap: int = 40000) -> int:
     """Steps until the slowest mode's response decays to ``tol``."""
     r = max(float(np.max(np.abs(np.linalg.eigvals(f)))) for f in F)

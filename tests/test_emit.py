@@ -329,11 +329,14 @@ def test_cmake_generates_from_spec(tmp_path):
 
 
 def test_real_pipeline_output_identical_across_processes(tmp_path):
-    real_result()
-    for i, seed in enumerate(("1", "999")):
-        subprocess.run([sys.executable, "-m", "pydesign", "generate", str(FUSER_TOML), "--out",
-                        str(tmp_path / f"g{i}")], check=True, capture_output=True,
-                       env={**os.environ, "PYTHONHASHSEED": seed})
+    """``generate`` in a fresh process with a fixed hash seed writes byte for
+    byte what this process (another hash seed) writes from the same design
+    file: ``emit.write`` of ``pipeline.build``, the two calls ``generate``
+    makes (one subprocess: the in-process build is shared with other tests)."""
+    emit.write(real_result(), tmp_path / "g0")
+    seed = "999" if os.environ.get("PYTHONHASHSEED") == "1" else "1"
+    subprocess.run([sys.executable, "-m", "pydesign", "generate", str(FUSER_TOML), "--out", str(tmp_path / "g1")],
+                   check=True, capture_output=True, env={**os.environ, "PYTHONHASHSEED": seed})
     files = sorted(p.relative_to(tmp_path / "g0") for p in (tmp_path / "g0").rglob("*") if p.is_file())
     assert len(files) == 5
     for f in files:

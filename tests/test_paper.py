@@ -105,12 +105,15 @@ def test_fit_sensor_recovers_lag_and_gain():
 
 # ------------------------------------------------------------------ Table I (reduced)
 
-@pytest.fixture(scope="module")
-def table(tmp_path_factory):
-    work = tmp_path_factory.mktemp("table1")
+def _table1(work):
     res = paper.run_table1(TRAIN, EVAL2, work, grid=paper.QUICK_GRID)   # fit, reduced grid
     paper.write_table1(res, work)
     return res, work
+
+
+@pytest.fixture(scope="module")
+def table(shared):
+    return shared("paper_table1_quick", _table1)
 
 
 def test_table1_ratios_come_from_the_generated_c(table):

@@ -44,24 +44,35 @@ SWITCHED_FLOOR = 0.33
 RESTARTS = {"fuser-c32-polytope": 8}
 
 
-def worst_cases(result, restarts: int = 1):
+def worst_cases(result, restarts: int = 1, batched: bool = True):
+    """Worst cases of every state and sign: the searches side by side
+    (``rc.worst_cases_all``, ~4x less CPU with restarts) or one by one
+    (``rc.worst_case``)."""
     q, mdl = result.quantized, result.model
     lo, hi = quantize.input_box(mdl)
     N = rc.horizon(q.F, tol=1e-5)
+    if batched:
+        return rc.worst_cases_all(q.F, q.G, lo, hi, mdl.sensor.lo, mdl.sensor.hi, N, restarts=restarts)
     return [rc.worst_case(q.F, q.G, lo, hi, mdl.sensor.lo, mdl.sensor.hi, i, s, N, restarts=restarts)
             for i in range(q.n_states) for s in (1, -1)]
 
 
+def _generate_and_search(name, folder):
+    cfg, fp = CONFIGS[name]
+    out = folder / "obs"
+    result = rc.generate(rc.EXAMPLES / cfg, out, **fp)
+    return out, result, worst_cases(result, RESTARTS.get(name, 1))
+
+
 @pytest.fixture(scope="module")
-def adversarial(tmp_path_factory):
+def adversarial(shared):
+    """name -> (emitted folder, result, worst cases): once per test run
+    (the polytope configuration's search is ~30 s of CPU)."""
     cache = {}
 
     def get(name):
         if name not in cache:
-            cfg, fp = CONFIGS[name]
-            out = tmp_path_factory.mktemp(name) / "obs"
-            result = rc.generate(rc.EXAMPLES / cfg, out, **fp)
-            cache[name] = (out, result, worst_cases(result, RESTARTS.get(name, 1)))
+            cache[name] = shared(f"rel_bounds_{name}", lambda folder: _generate_and_search(name, folder))
         return cache[name]
     return get
 
@@ -100,6 +111,21 @@ def test_bound_holds_and_ratio(adversarial, name):
         assert np.all(r >= 0.9), r
     else:
         assert np.all(r >= SWITCHED_FLOOR), r     # common invariant ellipsoids: ~2x
+
+
+@pytest.mark.parametrize("name,restarts", [("toy-c32", 3), ("fuser-c32", 1)])
+def test_batched_search_equals_one_by_one(adversarial, name, restarts):
+    """The side-by-side search reaches the values of the one-by-one search
+    (same starts and sweeps), with inputs that really reach them."""
+    _, result, _ = adversarial(name)
+    one = worst_cases(result, restarts, batched=False)
+    both = worst_cases(result, restarts)
+    assert [(w.state, w.sign) for w in one] == [(w.state, w.sign) for w in both]
+    np.testing.assert_allclose([w.value for w in both], [w.value for w in one], rtol=1e-9)
+    q = result.quantized
+    for w in both:
+        xs = float_states(q, w.y0, w.modes, w.w)
+        assert np.isclose(w.sign * xs[-1, w.state], w.value, rtol=1e-9, atol=1e-9)
 
 
 def test_polytope_is_tighter_than_ellipsoids(adversarial):

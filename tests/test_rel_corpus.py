@@ -4,7 +4,7 @@ through ``pydesign generate``. Every model either emits a
 certified folder that compiles with the strict -Werror flags and passes
 ``check.check`` (bit-exact vs the integer model on 2000 random steps), or
 stops with exit code 2 and one line ``pydesign: error: ...`` having
-written nothing. Zero tracebacks. The cases run in chunks so that
+written nothing. Zero tracebacks. One test per case, so that
 pytest-xdist spreads them over the workers.
 
 Counts by outcome: ``python bench/bench_reliability.py`` (README table).
@@ -18,24 +18,21 @@ import pytest
 import corpus
 
 N_CASES = 60      # the suite's share of the corpus (the bench runs 200; --quick also 60)
-CHUNK = 3
 SEED = 20240606
 
 
-@pytest.mark.parametrize("chunk", range(N_CASES // CHUNK))
-def test_corpus_chunk(tmp_path, chunk):
-    outs = [corpus.evaluate(corpus.case(i, SEED), tmp_path / f"c{i}") for i in
-            range(chunk * CHUNK, (chunk + 1) * CHUNK)]
-    bad = [o for o in outs if not o.ok]
-    report = "\n".join(f"{o.name} [{o.intent}]: {o.category}: {o.message}" for o in bad)
-    assert not bad, report
-    counts = collections.Counter(o.category for o in outs)
-    print(f"\nchunk {chunk}: {dict(counts)}")
-    for o in outs:
-        if o.category == "certified, bit-exact":
-            assert o.steps == 2000 and o.message.startswith("PASS")
-        else:
-            assert o.message.startswith("pydesign: error: ") and "\n" not in o.message
+# One test per case: a case costs 0-40 s of CPU (the format search and the
+# certificate's error bounds of its model), so single cases let worksteal
+# even out the workers' ends (chunks of three were up to ~90 s of CPU).
+@pytest.mark.parametrize("i", range(N_CASES))
+def test_corpus_case(tmp_path, i):
+    o = corpus.evaluate(corpus.case(i, SEED), tmp_path / f"c{i}")
+    assert o.ok, f"{o.name} [{o.intent}]: {o.category}: {o.message}"
+    print(f"\ncase {i}: {o.category}")
+    if o.category == "certified, bit-exact":
+        assert o.steps == 2000 and o.message.startswith("PASS")
+    else:
+        assert o.message.startswith("pydesign: error: ") and "\n" not in o.message
 
 
 def test_corpus_spans_the_required_space():

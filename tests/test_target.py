@@ -272,10 +272,9 @@ def test_shipped_example_meets_the_m4_goal_on_both_paths(tmp_path):
     """examples/fuser.toml as shipped: Cortex-M4 instructions per step,
     worst of the in-range and the saturating path, within 1.3 x 3 x MACs
     + 30 (issue 12); the saturating trajectory really saturates."""
-    out = tmp_path / "obs"
-    r = subprocess.run([sys.executable, "-m", "pydesign", "generate", str(REPO / "examples" / "fuser.toml"),
-                        "--out", str(out)], capture_output=True, text=True, timeout=300)
-    assert r.returncode == 0, r.stderr
+    # what ``generate examples/fuser.toml`` writes (test_emit: the same bytes
+    # as the CLI), built in process: shared with the other tests of the worker
+    out = emit.write(real_result(), tmp_path / "obs")
     lines = target.report(out, "cortex-m4", work_dir=tmp_path / "w")
     text = "\n".join(lines)
     assert "goal       : PASS  Cortex-M4 instr/step" in text, text

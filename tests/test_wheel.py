@@ -31,9 +31,13 @@ def _run(cmd, cwd, timeout=600, env=None):
 
 
 @pytest.fixture(scope="module")
-def installed(tmp_path_factory):
-    """(venv python, clean env, work folder outside the checkout)."""
-    tmp = tmp_path_factory.mktemp("wheel")
+def installed(shared):
+    """(venv python, clean env, work folder outside the checkout): built
+    once per test run."""
+    return shared("wheel_venv", _build_and_install)
+
+
+def _build_and_install(tmp):
     src = tmp / "src"
     shutil.copytree(ROOT, src, ignore=IGNORE)
     _run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q", "-w", tmp / "dist", src],
