@@ -85,11 +85,13 @@ def san_flags(cc: str) -> list:
 
 # ------------------------------------------------------------- generation
 def generate(config, out: Path, allow_uncertified: bool = False, **fixed_point):
-    """pipeline.build + emit.write; returns the PipelineResult."""
+    """pipeline.build + emit.write; returns the PipelineResult (the build
+    shared by the workers of a pytest run: ``synthetic.shared_build``)."""
     from pydesign.codegen import emit
-    from pydesign.core import pipeline
 
-    result = pipeline.build(config, **fixed_point)
+    from synthetic import shared_build
+
+    result = shared_build(config, **fixed_point)
     emit.write(result, out, allow_uncertified=allow_uncertified)
     return result
 

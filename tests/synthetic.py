@@ -147,15 +147,30 @@ def reduced(res: PipelineResult, n_modes: int = 1, heaters: bool = True) -> Pipe
 
 
 _REAL = {}
+#: ``share(name, compute)``: set by ``conftest.py`` for a pytest run (compute
+#: once across the xdist workers); None elsewhere (bench scripts).
+SHARE = None
+
+
+def shared_build(config, **fixed_point):
+    """``pipeline.build(config, **fixed_point)``; in a pytest run once per
+    run for all workers (keyed by the file's name, bytes and the options):
+    the same deterministic result, built once instead of once per worker."""
+    from pydesign.core import pipeline
+
+    if SHARE is None:
+        return pipeline.build(config, **fixed_point)
+    config = Path(config)
+    key = hashlib.sha256(config.name.encode() + b"\0" + config.read_bytes() + b"\0"
+                         + repr(sorted(fixed_point.items())).encode()).hexdigest()[:20]
+    return SHARE(f"build_{config.stem}_{key}", lambda _: pipeline.build(config, **fixed_point))
 
 
 def real_result(**fixed_point):
     """The pipeline on examples/fuser.toml (cached per option set)."""
-    from pydesign.core import pipeline
-
     key = tuple(sorted(fixed_point.items()))
     if key not in _REAL:
-        _REAL[key] = pipeline.build(FUSER_TOML, **fixed_point)
+        _REAL[key] = shared_build(FUSER_TOML, **fixed_point)
     return _REAL[key]
 
 
