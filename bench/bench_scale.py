@@ -11,7 +11,9 @@ path: the structured primal-dual solver (``sdp.Problem.solve_pd``) for all
 three objectives from 9 states, cvxpy + CLARABEL below -- and its
 independent verification (the design raises unless every check passes;
 a min_gain / h2 solution that fails it falls back to the feasibility one,
-which the status column then shows). ``h2``: process noise 0.01 K per step
+which the status column then shows; RETREAT: the end point of the
+optimisation missed a margin and a point nearer its start was verified
+instead; CAPPED: stopped before its gap test, verified). ``h2``: process noise 0.01 K per step
 on every state, sensor noise 0.1 degC. ``--generate`` adds the whole ``pydesign generate`` (design,
 quantize, certify, emit) of thermal design files written here: a chain of
 39 nodes + sensor heated and sensed at one end (8 modes; the region's slow
@@ -51,9 +53,11 @@ try:
     d = design(sd, reg, objective=obj, **kw)
     fb = [w for w in d.warnings if "used the feasibility solution" in w]
     capped = [w for w in d.warnings if "[not optimal]" in w]
+    back = "back to its start" in d.solver["status"]
     out.update(wall=time.perf_counter() - t0, solver_s=d.solver["solve_time_s"],
                verified=bool(d.passed), rho=d.rho,
-               status=("FALLBACK: " if fb else "CAPPED: " if capped else "")
+               status=("FALLBACK: " if fb else "RETREAT: " if back else
+                       "CAPPED: " if capped else "")
                + d.solver["status"][:200])
     if obj == "h2" and d.accuracy is not None:
         out["status"] += f"; achieved H2 cost {{float(d.accuracy.cost.sum()):.3g}}"

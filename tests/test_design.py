@@ -843,3 +843,31 @@ def test_structured_h2_common_p(monkeypatch):
     # and it optimises: the achieved cost well below the feasibility gains'
     fz = dm.solve_region_structured(drifts, sd.model.C, wreg, 1e-6, "feasibility")
     assert dm.accuracy(sd, fz.L * Ts, h2["W"], 1.0).cost.sum() > 1.1 * acc.cost.sum()
+
+
+@pytest.fixture(scope="module")
+def structured_min_gain():
+    """One structured min_gain solve (6 states, 2 modes)."""
+    sd, zr, wreg, drifts = _structured_case(3, 5, 2)
+    st = _design_mod.solve_region_structured(drifts, sd.model.C, wreg, 1e-6, "min_gain")
+    return sd, zr, st
+
+
+def test_structured_retreats_verify_with_more_slack(structured_min_gain):
+    """The points between a structured optimisation's end and its start
+    (tried when the end point misses a margin) verify, say they are not
+    optimal, and the farthest has more region slack than the end point."""
+    dm = _design_mod
+    sd, zr, st = structured_min_gain
+    Ts = sd.model.Ts
+    assert st.ok and len(st.retreats) == len(dm.RETREAT_STEPS)
+    def worst(sol):
+        ver = dm.verify_discrete(sd, zr, sol.P, sol.L * Ts)
+        assert ver.passed, ver.summary()
+        return max(c.max_eig + c.margin for c in ver.checks if c.name.startswith("region"))
+
+    w_end = worst(st)
+    w_far = [worst(a) for a in st.retreats][-1]
+    assert w_far < w_end, (w_far, w_end)
+    assert all(dm.NOT_OPTIMAL in a.status and "back to its start" in a.status
+               for a in st.retreats)

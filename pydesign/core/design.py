@@ -179,7 +179,12 @@ class Design:
         it (solved lazily by ``continuous``), or None.
     warnings : tuple of str (region far from the plant time scale, ...).
     solver : dict with solver name, status, solve time [s].
-    accuracy : Accuracy or None (only when noise levels were given).
+    accuracy : Accuracy or None (property; only when noise levels were
+        given): computed from ``L`` on first access (nothing in the flow
+        reads it; its per-mode DARE and Lyapunov solves were ~10 % of the
+        fuser's design time).
+    accuracy_source : the Accuracy, a zero-argument callable returning it,
+        or None.
     """
 
     method: str
@@ -193,8 +198,13 @@ class Design:
     checks: tuple
     warnings: tuple = ()
     solver: dict = field(default_factory=dict)
-    accuracy: Accuracy | None = None
+    accuracy_source: object = field(default=None, repr=False, compare=False)
     comparison: object = field(default=None, repr=False, compare=False)
+
+    @cached_property
+    def accuracy(self) -> Accuracy | None:
+        src = self.accuracy_source
+        return src() if callable(src) else src
 
     @property
     def passed(self) -> bool:
@@ -253,6 +263,10 @@ class LmiSolution:
     solver_time_s: float
     solver: str
     bound: np.ndarray | None = None
+    #: structured min_gain / h2 only: solutions between the end point and
+    #: the (strictly feasible, slack) start of the optimisation phase, tried
+    #: in order by ``_place`` when the end point fails verification
+    retreats: tuple = field(default=(), repr=False, compare=False)
 
     @property
     def ok(self) -> bool:
@@ -839,12 +853,13 @@ def _unobservable_all(A: np.ndarray, C: np.ndarray, tol: float = OBS_TOL) -> lis
     ``sigma_min([A - lam I; C]) <= tol (|A| + |C|)``, as ``(lam, sigma)``."""
     n = A.shape[0]
     scale = max(np.linalg.norm(A, 2) + np.linalg.norm(C, 2), np.finfo(float).tiny)
-    out = []
-    for lam in np.linalg.eigvals(A):
-        s = np.linalg.svd(np.vstack([A - lam * np.eye(n), C]), compute_uv=False)[-1]
-        if s <= tol * scale:
-            out.append((lam, s))
-    return out
+    lams = np.linalg.eigvals(A)
+    # one stacked SVD (numpy loops the same LAPACK call over the stack)
+    stack = np.empty((n, n + C.shape[0], n), dtype=lams.dtype)
+    stack[:, :n] = A[None] - lams[:, None, None] * np.eye(n)[None]
+    stack[:, n:] = C[None]
+    sig = np.linalg.svd(stack, compute_uv=False)[:, -1]
+    return [(lam, s) for lam, s in zip(lams, sig) if s <= tol * scale]
 
 
 def _unobservable(A: np.ndarray, C: np.ndarray, tol: float = OBS_TOL):
@@ -983,6 +998,13 @@ def _place(drifts, C, region_lmi: Region, margin, objective, solver, solver_opts
             msgs.append(f"{obj}: solver {sol.solver} found no solution, status {sol.status!r}")
             continue
         ver = verify(sol, list(range(len(names))))
+        for alt in sol.retreats if not ver.passed else ():
+            # the end point of a structured optimisation missed a margin
+            # (rounding at the boundary): a point nearer its start has slack
+            va = verify(alt, list(range(len(names))))
+            if va.passed:
+                sol, ver = alt, va
+                break
         if ver.passed:
             if obj != objective:
                 worse = "not accuracy-optimal" if objective == "h2" else "larger gains"
@@ -1108,6 +1130,12 @@ def accuracy(sampled: SampledModel, L: np.ndarray, W: np.ndarray, V: float,
     b = np.full(mdl.n_modes, np.nan) if bound is None else np.asarray(bound, float)
     return Accuracy(W=W, V=float(V), cost=np.array(cost), kalman=np.array(kal),
                     est_var=np.array(ev), bound=b, aggregate=aggregate)
+
+
+def _accuracy_one_thread(*args):
+    """``accuracy`` as ``design()`` ran it (single-threaded BLAS)."""
+    with _one_blas_thread():
+        return accuracy(*args)
 
 
 _BLAS = []
@@ -1258,9 +1286,9 @@ def _design(sampled, region, method, objective, margin, solver, solver_opts, pro
         raise DesignError(f"design failed verification: {ver.summary()}")
     F = np.array([sampled.Phi[k] - L[k] @ C for k in range(M)])
     acc = None
-    if noise is not None:
-        acc = accuracy(sampled, L, noise[0], noise[1],
-                       bound if method == "discrete" else None, h2_aggregate)
+    if noise is not None:   # solved if something asks (Design.accuracy)
+        acc = partial(_accuracy_one_thread, sampled, L, noise[0], noise[1],
+                      bound if method == "discrete" else None, h2_aggregate)
     return Design(method=method, region=region, z_region=z_region, P=P, L=L, F=F,
                   rho=float(ver.rho), eig=ver.eig, checks=ver.checks, comparison=comparison,
                   warnings=tuple(warns),
@@ -1268,7 +1296,7 @@ def _design(sampled, region, method, objective, margin, solver, solver_opts, pro
                           "status": status, "solve_time_s": float(wall),
                           "objective": objective,
                           "continuous_solve_time_s": float(cwall)},
-                  accuracy=acc)
+                  accuracy_source=acc)
 
 
 # ----------------------------------------------------- structured solver
@@ -1351,6 +1379,11 @@ DEEP_REL = 1e-8
 #: true gap ``<S, Z> + |rd' x|`` has a rounding floor there (n = 20: the
 #: last 15 of 85 iterations changed mu by < 0.1 %)
 STALL_REL = 1e-3
+#: fractions of the way from the end point of a structured optimisation
+#: back to its start tried when the end point fails verification (rc chain
+#: n = 40 seed 2 missed the region margin by rounding, -5e-7 against -5e-7,
+#: and the feasibility gains were shipped)
+RETREAT_STEPS = (1e-3, 1e-2, 1e-1)
 #: status tag of a structured optimisation that ended early (design warns)
 NOT_OPTIMAL = " [not optimal]"
 #: iteration cap of the primal-dual optimisation phase (min_gain, h2)
@@ -1565,6 +1598,7 @@ def solve_region_structured(drifts: np.ndarray, C: np.ndarray, region: Region,
         return LmiSolution(None, None, f"{status}, t = {tval:.3g}",
                            time.perf_counter() - t0, r1.time_s, "structured")
     stime = r1.time_s
+    start = None
     Pv = pr.smat("P", x)
     Ys = np.array([x[q + k * n:q + (k + 1) * n] for k in range(M)])      # (M, n)
     bound = None
@@ -1573,7 +1607,8 @@ def solve_region_structured(drifts: np.ndarray, C: np.ndarray, region: Region,
         out = _structured_optimise(sdp, objective, drifts, C, blocks, margin, Sd, Pv, Ys,
                                    float(x[it_]), h2, left)
         if out is not None:
-            Pv, Ys, r2, bound = out
+            Pv, Ys, r2, bound, P0, Y0 = out
+            start = (P0, Y0)
             stime += r2.time_s
             what = "mu" if objective == "min_gain" else "H2 bound"
             status += (f"; {objective} (primal-dual) {r2.status} after {r2.iters} steps (gap "
@@ -1583,26 +1618,45 @@ def solve_region_structured(drifts: np.ndarray, C: np.ndarray, region: Region,
         else:
             status += f"; {objective}: no strictly feasible start (phase-I point kept)" + \
                 NOT_OPTIMAL
-    try:
-        L = np.array([np.linalg.solve(Pv, Y.reshape(n, 1)) for Y in Ys]) / Sd[None, :, None]
-        Pv = Pv * Sd[:, None] * Sd[None, :]
-    except np.linalg.LinAlgError:
-        return LmiSolution(None, None, status + " (singular P)", time.perf_counter() - t0,
-                           stime, "structured")
-    Pn = _normalize_P(Pv)
-    if Pn is None or not np.all(np.isfinite(L)):
-        return LmiSolution(None, None, status + " (P not positive)", time.perf_counter() - t0,
-                           stime, "structured")
-    return LmiSolution(Pn, L, status, time.perf_counter() - t0, stime, "structured", bound)
+
+    def solution(Pv, Ys, status, retreats=(), bound=bound):
+        try:
+            L = np.array([np.linalg.solve(Pv, Y.reshape(n, 1)) for Y in Ys]) / Sd[None, :, None]
+            Pv = Pv * Sd[:, None] * Sd[None, :]
+        except np.linalg.LinAlgError:
+            return LmiSolution(None, None, status + " (singular P)", time.perf_counter() - t0,
+                               stime, "structured")
+        Pn = _normalize_P(Pv)
+        if Pn is None or not np.all(np.isfinite(L)):
+            return LmiSolution(None, None, status + " (P not positive)",
+                               time.perf_counter() - t0, stime, "structured")
+        return LmiSolution(Pn, L, status, time.perf_counter() - t0, stime, "structured", bound,
+                           retreats)
+
+    retreats = []
+    if start is not None:
+        # every constraint of the optimisation phase is linear in (P, Y, mu):
+        # (1 - th) end + th start is strictly feasible with at least th times
+        # the start's slack (the objective grows by at most th (start - end))
+        for th in RETREAT_STEPS:
+            Pt, Yt = (1 - th) * Pv + th * start[0], (1 - th) * Ys + th * start[1]
+            st = status + f" (end point missed a margin; {th:g} of the way back to its start)"
+            if NOT_OPTIMAL not in st:
+                st += NOT_OPTIMAL
+            alt = solution(Pt, Yt, st, bound=None)     # no H2 bound for the mix
+            if alt.ok:
+                retreats.append(alt)
+    return solution(Pv, Ys, status, tuple(retreats))
 
 
 def _structured_optimise(sdp, objective, drifts, C, blocks, margin, Sd, P1, Y1, t1, h2,
                          time_limit):
     """The optimisation phase of ``solve_region_structured`` from the phase-I
     point ``(P1, Y1)`` (scaled coordinates, region LMIs at ``t1 - margin``).
-    Returns ``(P, Y (M, n), Result, bound)`` in the scaled coordinates
-    (``bound`` (M,) the per-mode H2 bounds for "h2", else None), or None
-    without a strictly feasible start."""
+    Returns ``(P, Y (M, n), Result, bound, P_start, Y_start)`` in the
+    scaled coordinates (``bound`` (M,) the per-mode H2 bounds for "h2",
+    else None; the start point of the phase, strictly feasible with slack),
+    or None without a strictly feasible start."""
     M, n, _ = drifts.shape
     q = n * (n + 1) // 2
     I = np.eye(n)
@@ -1712,8 +1766,8 @@ def _structured_optimise(sdp, objective, drifts, C, blocks, margin, Sd, P1, Y1, 
     bound = None
     if objective == "h2":
         bound = np.array([float(a @ r.x) for a in costs])
-    # back to the scaled coordinates: P = E Pz E, Y = E Yz
-    return _sym(E.T @ Pz @ E), Yz @ E, r, bound
+    # back to the scaled coordinates: P = E Pz E, Y = E Yz; and the start
+    return _sym(E.T @ Pz @ E), Yz @ E, r, bound, _sym(E.T @ P2 @ E), Y2 @ E
 
 
 def _max_lmis(pr, sdp, costs, n, M):

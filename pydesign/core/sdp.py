@@ -311,6 +311,8 @@ class Problem:
                   true_gap=False, corrector=False, stall_rel=0.0) -> Result:
         t0 = time.perf_counter()
         c0 = time.process_time()
+        self.dual_backoffs = 0
+        LZn = None              # Cholesky factors of the current Z (after a step)
         x = np.array(x0, dtype=float)
         c = np.asarray(c, dtype=float)
         nu = self.nu()
@@ -388,6 +390,13 @@ class Problem:
                         abs(hist[-4] - hist[-1]) <= stall_rel * abs(hist[-1]):
                     status = "objective stalled"
                     break
+                # stuck: the complementarity is spent while the dual is still
+                # infeasible; further steps do not move the primal (rc chain
+                # n = 40 seeds 1, 3: 25 more iterations at the same value)
+                if stall_rel and len(hist) > 3 and sz <= stall_rel * abs(hist[-1]) and \
+                        abs(hist[-4] - hist[-1]) <= stall_rel * abs(hist[-1]):
+                    status = "stuck (dual infeasible)"
+                    break
             elif gap_tol is not None and np.linalg.norm(rd) <= res_tol * cn and \
                     sz <= gap_tol(float(c @ x)):
                 status, gap = "converged", sz
@@ -396,7 +405,7 @@ class Problem:
             reg = 1e-13 * max(1.0, float(np.max(np.abs(np.diag(H)))))
             try:
                 cf = sla.cho_factor(H + reg * np.eye(self.nx), lower=True, check_finite=False)
-                LZ = [np.linalg.cholesky(Zj) for Zj in Z]
+                LZ = LZn if LZn is not None else [np.linalg.cholesky(Zj) for Zj in Z]
                 LiS = inv_factors([Lc for _, Lc, _ in fac])
                 LiZ = inv_factors(LZ)
             except (np.linalg.LinAlgError, ValueError):
@@ -428,8 +437,27 @@ class Problem:
                 status = "lost feasibility"
                 break
             x, fac = xn, fn
-            Z = [Zj + ad * Dz for Zj, Dz in zip(Z, dZ)]
-            Z = [0.5 * (Zj + Zj.T) for Zj in Z]
+            # the dual step keeps every Z_j positive definite in exact
+            # arithmetic; near the optimum (Z_j nearly singular) rounding can
+            # break that, and the next iteration's Cholesky of Z used to end
+            # the run ("numerical breakdown", rc chain n = 40 seeds 1, 3):
+            # back the dual step off instead, as the primal one
+            Zn = None
+            while Zn is None:
+                Zc = [Zj + ad * Dz for Zj, Dz in zip(Z, dZ)]
+                Zc = [0.5 * (Zj + Zj.T) for Zj in Zc]
+                try:
+                    LZn = [np.linalg.cholesky(Zj) for Zj in Zc]
+                    Zn = Zc
+                except np.linalg.LinAlgError:
+                    if ad <= 1e-12:
+                        break
+                    ad = 0.0 if ad < 1e-10 else 0.5 * ad
+                    self.dual_backoffs += 1
+            if Zn is None:
+                status = "lost dual definiteness"
+                break
+            Z = Zn
             if stop is not None and stop(x):
                 return Result(x, "stopped", it, time.perf_counter() - t0, float(c @ x), gap)
             if time.process_time() - c0 > time_limit:
