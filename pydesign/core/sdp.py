@@ -300,7 +300,11 @@ class Problem:
         ``stall_rel``: with ``true_gap``, also stop ("objective stalled")
         once ``c'x`` moved by at most that (relative) over 3 iterations
         while ``|rd| <= res_tol (1 + |c|)``: the rounding floor of ``rd``
-        can keep the true gap above any useful tolerance."""
+        can keep the true gap above any useful tolerance; and ("stuck (dual
+        infeasible)") once the objective stalled that way while ``<S, Z>`` is
+        below ``stall_rel |c'x|`` with the dual still infeasible. A dual step
+        whose ``Z_j`` fails a Cholesky factorisation (rounding near a
+        singular ``Z``) is halved, as a primal step that leaves the cone."""
         from threadpoolctl import threadpool_limits
 
         with threadpool_limits(limits=1, user_api="blas"):
