@@ -304,7 +304,9 @@ class Problem:
         infeasible)") once the objective stalled that way while ``<S, Z>`` is
         below ``stall_rel |c'x|`` with the dual still infeasible. A dual step
         whose ``Z_j`` fails a Cholesky factorisation (rounding near a
-        singular ``Z``) is halved, as a primal step that leaves the cone."""
+        singular ``Z``) is halved with ``true_gap``, as a primal step that
+        leaves the cone (without it, as before: the next iteration ends the
+        run, "numerical breakdown")."""
         from threadpoolctl import threadpool_limits
 
         with threadpool_limits(limits=1, user_api="blas"):
@@ -447,7 +449,7 @@ class Problem:
             # the run ("numerical breakdown", rc chain n = 40 seeds 1, 3):
             # back the dual step off instead, as the primal one
             Zn = None
-            while Zn is None:
+            while Zn is None and true_gap:
                 Zc = [Zj + ad * Dz for Zj, Dz in zip(Z, dZ)]
                 Zc = [0.5 * (Zj + Zj.T) for Zj in Zc]
                 try:
@@ -458,9 +460,13 @@ class Problem:
                         break
                     ad = 0.0 if ad < 1e-10 else 0.5 * ad
                     self.dual_backoffs += 1
-            if Zn is None:
+            if Zn is None and true_gap:
                 status = "lost dual definiteness"
                 break
+            if Zn is None:      # (phase I, quantize's ellipsoids: as before)
+                Zn = [Zj + ad * Dz for Zj, Dz in zip(Z, dZ)]
+                Zn = [0.5 * (Zj + Zj.T) for Zj in Zn]
+                LZn = None
             Z = Zn
             if stop is not None and stop(x):
                 return Result(x, "stopped", it, time.perf_counter() - t0, float(c @ x), gap)
