@@ -356,3 +356,23 @@ def test_candidates_record_validation_and_training_peak(small_fit):
     assert math.isfinite(w.train_max) and w.train_max >= w.train_score
     js = json.loads((out / "fit.json").read_text())
     assert js["winner"]["val_max"] == pytest.approx(w.val_max)
+
+
+def test_final_fit_refused_for_one_parameter_keeps_the_structure():
+    """The final fit of a validated structure is made as its fold models were:
+    a strict fit refused for an unidentifiable parameter (what lost a third
+    unit its best structures) gives the refused fit as it stands, connected,
+    with a note -- instead of the structure being dropped."""
+    from pydesign.resources import example
+    from pydesign.studies import fit
+
+    template, _ = _spec.load(example(fit.DEFAULT_TEMPLATE))
+    lg = fit.load_training([TRAIN[0]], template)[0]
+    short = fit._slice(lg, 0, 4000, "[400 s]")        # the frame coupling is not determined
+    notes = []
+    ir = fit.final_network(template, [short], 3, "loss0", notes=notes)
+    assert len(notes) == 1 and "strict fit refused (the logs cannot identify" in notes[0]
+    assert "kept as fitted" in notes[0]
+    assert fit.connected(ir.spec) and len(ir.spec.thermal.nodes) == 3
+    assert max(ir.rel_std.values()) > fit._identify.REL_STD_MAX
+    _model.build(ir.spec)

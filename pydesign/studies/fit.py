@@ -362,6 +362,44 @@ def fit_network(template, logs, N: int, overrides: str, strict: bool, ftol: floa
         return _identify._result(template, *e.fit, N)
 
 
+def final_network(template, logs, N: int, overrides: str, shared: Sequence[str] = (),
+                  notes: list | None = None):
+    """The final fit of a validated structure on all training logs, made the
+    way its fold models were (step 4), so that what validation measured is
+    what ships: strict first (unidentifiable parameters pruned or refused);
+    if refused, the refused fit as it stands when it keeps every node
+    connected, else every parameter kept (no pruning). A structure is then
+    lost only when no such fit exists -- not because one parameter (e.g. a
+    weak frame coupling) is poorly determined by the logs: the held-out
+    folds already judged the model with it. Each fallback is noted (``notes``).
+
+    Raises DesignError when no fit of the structure exists."""
+    what = f"final fit N = {N}, overrides {overrides}"
+    ir = None
+    try:
+        strict = fit_network(template, logs, N, overrides, strict=True, ftol=1e-8, shared=shared)
+        if connected(strict.spec):
+            return strict
+        why = "a conductance pruned to 0 disconnects a node"
+    except DesignError as e:
+        why = str(e)[:160]
+        if getattr(e, "fit", None):
+            try:
+                ir = _identify._result(_override_template(template, overrides, shared), *e.fit, N)
+            except DesignError:
+                ir = None
+    if ir is not None and connected(ir.spec):
+        how = "kept as fitted"
+    else:
+        ir = fit_network(template, logs, N, overrides, strict=False, ftol=1e-8, shared=shared)
+        if not connected(ir.spec):
+            raise DesignError("final fit disconnects a node (a conductance fitted to 0)")
+        how = "refitted with every parameter kept"
+    if notes is not None:
+        notes.append(f"{what}: strict fit refused ({why}); {how}, as its fold models were")
+    return ir
+
+
 def connected(spec) -> bool:
     """Every node joined to node 0 through positive conductances in every mode."""
     th = spec.thermal
@@ -1038,15 +1076,11 @@ def fit(train_paths: Sequence[str | Path], config: str | Path | None = None,
             f"{' (surface layer)' if c0.layer else ''}{' (contacts on it)' if c0.contacts else ''}, "
             f"overrides {c0.overrides}")
         try:
-            ir = fit_network(tmpl_of[c0.layer, c0.contacts], train_c, c0.nodes, c0.overrides,
-                             strict=True, ftol=1e-8, shared=shared)
+            ir = final_network(tmpl_of[c0.layer, c0.contacts], train_c, c0.nodes, c0.overrides,
+                               shared, notes)
         except DesignError as e:
             for c in group:
                 c.note = f"final fit refused: {str(e)[:160]}"
-            continue
-        if not connected(ir.spec):
-            for c in group:
-                c.note = "final fit disconnects a node (a conductance pruned to 0)"
             continue
         # the observer settings of this structure, on the final model: its float
         # observer on the training logs (after start-up) -- settings validated on
