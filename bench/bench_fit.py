@@ -17,6 +17,7 @@ import argparse
 import glob
 import json
 import os
+import resource
 import subprocess
 import sys
 import time
@@ -49,13 +50,18 @@ def main(argv=None) -> int:
         print(f"no *train_*.csv / *set*.csv in {folder}", file=sys.stderr)
         return 2
     out = Path(a.reuse or a.out or ROOT / "build" / f"bench_fit_{Path(folder).name}")
-    t_fit = None
+    t_fit = cpu_fit = None
     if not a.reuse:
         t0 = time.perf_counter()
+        ru0 = resource.getrusage(resource.RUSAGE_CHILDREN)
         subprocess.run([sys.executable, "-m", "pydesign.cli", "fit", *train, "--out", str(out)]
                        + (["--config", a.config] if a.config else []),
                        check=True, cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)})
         t_fit = time.perf_counter() - t0
+        # CPU seconds of the fit: close to its wall time on an idle machine (the fit is
+        # single-threaded), and unlike wall time not inflated by other jobs' load
+        ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+        cpu_fit = ru.ru_utime + ru.ru_stime - ru0.ru_utime - ru0.ru_stime
     sp, h = _spec.load(out / "model.toml")
     res = pipeline.run(sp, h, "model.toml")
     host = check.HostObserver(out / res.prefix)
@@ -100,11 +106,11 @@ def main(argv=None) -> int:
           f"{sw['mean_of_means']:+.3f} K, worst |mean| {sw['worst_abs_mean']:.2f} K")
     print(f"all samples: observer RMS {sc['observer (C)']['all']['rms']:.3f} K, raw "
           f"{sc['raw sensor']['all']['rms']:.3f} K")
-    print(f"fit time: {'-' if t_fit is None else f'{t_fit:.0f} s'} (fit.json: "
+    print(f"fit time: {'-' if t_fit is None else f'{t_fit:.0f} s wall, {cpu_fit:.0f} s CPU'} (fit.json: "
           f"{fj['timings_s']['total_s']:.0f} s); load {os.getloadavg()[0]:.1f}; acceptance "
           f"{'MET' if allok else 'NOT MET'}")
     if a.json:
-        Path(a.json).write_text(json.dumps({"scores": sc, "T0": T0, "fit_s": t_fit}, indent=1))
+        Path(a.json).write_text(json.dumps({"scores": sc, "T0": T0, "fit_s": t_fit, "fit_cpu_s": cpu_fit}, indent=1))
     return 0
 
 
