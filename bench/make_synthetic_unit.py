@@ -358,9 +358,10 @@ def make_unit(out: Path, unit: str, prefix: str | None = None) -> None:
                       "history (same machine)", "history_program": hist}
             sim.t, sim.record = 0.0, True
         sim.run(prog, until=dur)
-        while sim.t < dur - 1e-9:                      # programs shorter than the log: standby
-            sim.hold(1, dur - sim.t, SP_STANDBY)
-        rows = sim.rows[:int(round(dur / TS))]
+        n = int(round(dur / TS))
+        if len(sim.rows) < n:                          # programs shorter than the log: standby
+            sim.hold(1, (n - len(sim.rows)) * TS, SP_STANDBY)
+        rows = sim.rows[:n]
         base = f"{prefix}_{nm}"
         with open(out / f"{base}.csv", "w") as f:
             f.write("t_s,mode,u_w,y_sensor_c,theta_true_c,ambient_c\n")
