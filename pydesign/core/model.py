@@ -212,10 +212,11 @@ def build(spec) -> SwitchedModel:
     B = np.array([m[1] for m in mats])
     amb = spec.ambient
     ts = spec.Ts
-    slow = max(np.max(np.abs(np.linalg.eigvals(a))) for a in A)
-    if slow * ts > 2.0:
-        raise DesignError(f"Ts = {ts:g} s is too long for the fastest plant pole ({slow:.3g} rad/s); "
-                          f"sample at least {slow / 2:.3g}x faster")
+    fastest = max(np.max(np.abs(np.linalg.eigvals(a))) for a in A)
+    if fastest * ts > 2.0:
+        # |lambda| Ts <= 2: the ZOH and the region design stay well conditioned
+        raise DesignError(f"Ts = {ts:g} s is too long for the fastest plant pole ({fastest:.3g} rad/s); "
+                          f"sample at least {fastest * ts / 2:.3g}x faster")
     return SwitchedModel(
         mode_names=tuple(m.name for m in spec.modes),
         state_names=states,
