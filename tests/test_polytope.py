@@ -157,3 +157,30 @@ def test_progress_one_line_per_stage_after_a_second():
     loud("lookahead, state 1 of 3")
     lines = out.getvalue().splitlines()
     assert len(lines) == 2 and lines[0].startswith("pydesign: polytope state bound: policy iteration (")
+
+
+def test_post_fixpoint_from_a_polytope_that_is_not_invariant(system):
+    """The fallback when the first policy does not contract (the 5-state
+    fuser): Kleene steps from a shrunk, non-invariant T reach an h that the
+    independent check proves invariant, and policy iteration from that
+    post-fixpoint lowers it to a verified T between what is reached and the
+    start; random trajectories stay inside."""
+    F, G, lo, hi, X0, pb = system
+    sys_ = polytope._Scaled(F, G, lo, hi, -20.0, 300.0, pb.scale)
+    start = pb.h * 0.9
+    m = polytope.verify(sys_, pb.C, start, pb.box_rows)
+    assert m is None or m < 0
+    h = polytope._post_fixpoint(sys_, pb.C, start, pb.box_rows)
+    assert h is not None and polytope.verify(sys_, pb.C, h, pb.box_rows) > 0
+    hp = polytope._policy_iteration(sys_, pb.C, h, 30, 1e-6, pb.box_rows, tol=1e-4)
+    assert hp is not None and polytope.verify(sys_, pb.C, hp, pb.box_rows) > 0
+    box = polytope._box(hp, pb.box_rows) * pb.scale
+    assert np.all(box <= polytope._box(h, pb.box_rows) * pb.scale * (1 + 1e-9))
+    assert np.all(box >= pb.reached)
+    rng = np.random.default_rng(6)
+    for _ in range(10):
+        x = np.full(3, rng.uniform(-20, 300))
+        for _ in range(400):
+            k = rng.integers(2)
+            x = F[k] @ x + G[k] @ np.where(rng.random(3) < 0.5, lo, hi)
+            assert np.all(pb.C @ (x / pb.scale) <= hp * (1 + 1e-9))

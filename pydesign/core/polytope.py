@@ -212,7 +212,15 @@ class _Hull:
     def __init__(self, C, h):
         from scipy.spatial import ConvexHull
 
-        hull = ConvexHull(C / h[:, None], qhull_options="Qt")
+        from scipy.spatial import QhullError
+
+        try:
+            hull = ConvexHull(C / h[:, None], qhull_options="Qt")
+        except QhullError:
+            # nearly degenerate dual points (many rows almost redundant):
+            # joggled input; the vertices only steer the walks, every
+            # certificate is checked on the exact rows
+            hull = ConvexHull(C / h[:, None], qhull_options="QJ")
         eq = hull.equations
         self.V = eq[:, :-1] / -eq[:, -1:]
         self.act = np.asarray(hull.simplices, dtype=int)
@@ -435,6 +443,33 @@ def _policy_iteration(sys_, C, h, max_iter: int, delta: float, box_rows, tol: fl
     return best
 
 
+def _post_fixpoint(sys_: _Scaled, C, h, box_rows, max_iter: int = 60, every: int = 5,
+                   delta: float = 1e-6):
+    """An invariant ``h`` (K,) for the template C, for when the first
+    policy's certificates do not contract: Kleene steps
+    ``h <- max(h, h0, max_k b_k + max_T F_k' c_j)`` (certified supports)
+    reshape T towards the reachable set; every ``every`` steps the least
+    fixpoint of the current policy (:func:`_least_fixpoint`) is tried and
+    kept once :func:`verify` proves it invariant. None if none is found
+    within ``max_iter`` steps."""
+    h0 = np.max(C @ sys_.z0.T, axis=1)
+    b, D = sys_.b(C), sys_.images(C)
+    for it in range(max_iter):
+        hull = _Hull(C, h)
+        cols, lam = _images_certificates(sys_, C, h, hull, D)
+        up = np.maximum(np.max(b + _dual_value(C, h, _box(h, box_rows), D, cols, lam), axis=0), h0)
+        if np.all(up <= h):
+            return h if (verify(sys_, C, h, box_rows) or 0) > 0 else None
+        if it % every == every - 1:
+            hn, _ = _least_fixpoint(b, cols, lam, h0, delta)
+            if hn is not None and np.all(hn > 0):
+                m = verify(sys_, C, hn, box_rows)
+                if m is not None and m > 0:
+                    return hn
+        h = np.maximum(h, up)
+    return None
+
+
 def verify(sys_: _Scaled, C: np.ndarray, h: np.ndarray, box_rows: np.ndarray) -> float | None:
     """Independent check that ``T = {z : C z <= h}`` holds the start and is
     invariant. Returns the smallest slack ``h - (b + lam' h + |r|' box)``
@@ -626,7 +661,7 @@ def _polytope_bound(F, G, lo, hi, y_lo, y_hi, X_prior, n_random, every, max_iter
     Z = np.vstack([x_end / s, sys_.z0])
     FT = np.transpose(sys_.F, (0, 2, 1))
 
-    def orbit(starts, seqs):
+    def orbit(starts, seqs, every=every):
         out, c = [], starts.copy()
         for t in range(seqs.shape[1] - 1, -1, -1):
             c = np.einsum("kij,kj->ki", FT[seqs[:, t]], c)
@@ -640,8 +675,23 @@ def _polytope_bound(F, G, lo, hi, y_lo, y_hi, X_prior, n_random, every, max_iter
         C = _unit_rows(np.vstack([axes, hull, orbit(axes, sig[:2 * n])]))
         h = np.max(C @ Z.T, axis=1)
         h = h * (1 + 1e-3 * rng.random(len(h)))       # generic: no degenerate start vertices
-        h = _policy_iteration(sys_, C, h, max_iter, 1e-6, box_rows)
+        h1 = _policy_iteration(sys_, C, h, max_iter, 1e-6, box_rows)
         stage(f"invariant polytope, {len(C)} rows (policy iteration)")
+        if h1 is None:
+            # the first policy does not contract (5-state fuser: its
+            # certificates grow 3-4 % per step): a coarser template, raised
+            # by Kleene steps until a policy's fixpoint is invariant, then
+            # lowered by policy iteration from that post-fixpoint
+            C = _unit_rows(np.vstack([axes, hull, orbit(axes, sig[:2 * n], 5 * every)]))
+            h = np.max(C @ Z.T, axis=1)
+            h = h * (1 + 1e-3 * rng.random(len(h)))
+            h = _post_fixpoint(sys_, C, h, box_rows)
+            stage(f"post-fixpoint, {len(C)} rows (Kleene steps)" if h is not None else "no post-fixpoint")
+            if h is None:
+                return None
+            h1 = _policy_iteration(sys_, C, h, 3 * max_iter, 1e-6, box_rows, tol=1e-4)
+            stage(f"invariant polytope, {len(C)} rows (policy iteration from above)")
+        h = h1
         if h is None:
             return None
         margin = verify(sys_, C, h, box_rows)
