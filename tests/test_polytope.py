@@ -184,3 +184,109 @@ def test_post_fixpoint_from_a_polytope_that_is_not_invariant(system):
             k = rng.integers(2)
             x = F[k] @ x + G[k] @ np.where(rng.random(3) < 0.5, lo, hi)
             assert np.all(pb.C @ (x / pb.scale) <= hp * (1 + 1e-9))
+
+
+
+# the 5-state model `make example` produced (m4cost-example: 4 nodes + sensor,
+# per-mode sensor lags, gain, offset), comments dropped
+FUSER_5STATE = """
+name = "fuser unit"
+Ts = 0.1
+[thermal]
+nodes = ["surface", "roller", "pressure", "frame"]
+C = [54.0691, 3.45872, 78.776, 439.622]
+loss = [0.0, 0.457607, 0.0, 0.0]
+couplings = [
+  { a = "surface", b = "roller", g = 7.25983 },
+  { a = "roller", b = "pressure", g = 0.390158 },
+  { a = "roller", b = "frame", g = 0.0 },
+  { a = "pressure", b = "frame", g = 0.68198 },
+]
+heaters = [
+  { name = "lamp", unit = "W", min = 0.0, max = 750.0, node = "roller", gain = 0.85 },
+]
+[[modes]]
+name = "warmup"
+sensor_T = 3.302
+[[modes]]
+name = "standby"
+sensor_T = 3.2055
+[[modes]]
+name = "rotation"
+loss = { surface = 0.295164 }
+couplings = [
+  { a = "roller", b = "pressure", g = 1.60474 },
+]
+sensor_T = 3.6137
+[[modes]]
+name = "feeding"
+loss = { surface = 0.955101 }
+couplings = [
+  { a = "roller", b = "pressure", g = 1.41294 },
+]
+sensor_T = 3.6312
+[[modes]]
+name = "off"
+heater_gain = { lamp = 0.0 }
+sensor_T = 3.6669
+[sensor]
+T = 3.39456
+gain = 0.975307
+offset = 0.999
+min = -20.0
+max = 300.0
+[ambient]
+source = "runtime"
+value = 25.0
+min = 0.0
+max = 45.0
+[design]
+method = "discrete"
+objective = "h2"
+margin = 1e-06
+solver = "CLARABEL"
+process_noise = [0.1249, 0.1249, 0.1249, 0.1249, 0.001249]
+sensor_noise = 0.5205
+h2_aggregate = "sum"
+[c]
+prefix = "fuser_obs"
+[region]
+type = "ellipse"
+c = 1.78704
+ra = 1.75758
+rb = 1.78704
+[fixed_point]
+state_bits = 32
+coef_bits = 16
+scaling = "row"
+realization = "shift"
+temperature_frac_bits = 16
+state_bound = "ellipsoid"
+"""
+
+
+@pytest.mark.slow
+def test_five_state_fuser_gets_a_verified_polytope(tmp_path):
+    """The 5-state fuser, whose first policy does not contract: the
+    fallback finds a verified invariant polytope tighter than the
+    ellipsoids, above what real sequences reach (measured 2026-12-17:
+    bound 1,003 / 1,996 / 8,412 / 28,922 / 506 degC vs ellipsoids 1,467 /
+    2,877 / 12,118 / 39,628 / 819, reached 62-78 %; ~35 s CPU)."""
+    from pydesign.core import pipeline, spec as _spec
+
+    path = tmp_path / "fuser5.toml"
+    path.write_text(FUSER_5STATE)
+    model, sampled, des = pipeline.design_stage(_spec.load(path)[0])
+    F, G = quantize.observer_matrices(sampled, des)
+    lo, hi = quantize.input_box(model)
+    y_lo, y_hi = quantize.y_range(model)
+    X = quantize.state_bound(F, G, des.P, des.rho, lo, hi, y_lo, y_hi)
+    Xe = quantize.ellipsoid_bound(F, G, lo, hi, y_lo, y_hi, des.rho)
+    assert Xe is not None and F.shape[1] == 5
+    X = np.minimum(X, Xe)
+    pb = polytope.polytope_bound(F, G, lo, hi, y_lo, y_hi, X, expansions=3000, progress=None)
+    assert pb is not None and pb.margin > 0
+    sys_ = polytope._Scaled(F, G, lo, hi, y_lo, y_hi, pb.scale)
+    assert polytope.verify(sys_, pb.C, pb.h, pb.box_rows) > 0
+    assert np.all(pb.bound <= 0.8 * X), pb.bound / X
+    assert np.all(pb.reached <= pb.bound) and np.all(pb.reached >= 0.5 * pb.bound), pb.reached / pb.bound
