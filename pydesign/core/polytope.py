@@ -24,7 +24,10 @@ builds a polytope ``T = {x : c_j' x <= h_j}`` instead:
    maximising vertex, found by the simplex method on T's vertex graph,
    :func:`_walk`); each policy's least fixpoint of
    ``h = max(h0, max_k (b_k + Lam_k h))`` by Howard's policy iteration on
-   the max (sparse linear solves; an LP as fallback).
+   the max (sparse linear solves; an LP as fallback). When the first
+   policy does not contract (no fixpoint: the 5-state fuser), a coarser
+   template is raised by Kleene steps until a policy's fixpoint verifies
+   (:func:`_post_fixpoint`) and policy iteration lowers it from there.
 4. :func:`verify` re-checks the final ``(C, h)`` on its own: for every row
    and mode a dual certificate ``lam >= 0`` with its residual bounded by the
    polytope's own box, ``b + lam' h + |r|' box <= h`` in float with a
