@@ -276,10 +276,15 @@ def _error_system_bounds(q, box, rho_hat: float, adversarial: bool):
     es = errbound.error_system(q, lo, hi, float(lo[m]), float(hi[m]))
     n, i = q.n_states, q.estimate_index
     rows = np.hstack([np.zeros((n, n)), np.eye(n)])
-    pm = [errbound.mode_l1(es, k, rows) for k in range(q.n_modes)]
-    mode_err = [float(p[i]) if p is not None else float("inf") for p in pm]
+    # every error row's per-mode bound only scales the switched ellipsoid's
+    # coordinates; where that bound is not tried (too many start vertices:
+    # 40-state chain, 8 x 40 rows over ~1e5 steps, ~45 s CPU) the estimate
+    # row's alone
+    full = errbound.switched_applies(es)
+    pm = [errbound.mode_l1(es, k, rows if full else rows[i:i + 1]) for k in range(q.n_modes)]
+    mode_err = [float(p[i if full else 0]) if p is not None else float("inf") for p in pm]
     sw = (float("inf"), "ellipsoid")
-    if q.n_modes > 1 and all(p is not None for p in pm):
+    if q.n_modes > 1 and full and all(p is not None for p in pm):
         scale = np.concatenate([q.state_bound, np.max(pm, axis=0)])
         b = errbound.switched_bound(es, rows[i:i + 1], scale, min(rho_hat, 1 - 1e-9))
         if b is not None:

@@ -328,12 +328,24 @@ class _AugEllipsoid:
         return checked_invariant_ellipsoid(self.At, self.H, self.z0, lam2, Qs, muv + eps, mu_floor=1e-14)
 
 
+#: the switched ellipsoid must contain every start vertex ``y0 s0 + [0; +-e0]``:
+#: ``2^k`` of them for ``k`` states with a start error, so it is not tried above this
+MAX_START_ERRORS = 6
+
+
+def switched_applies(es: ErrorSystem) -> bool:
+    """Whether :func:`switched_bound` tries an ellipsoid for ``es`` (at most
+    :data:`MAX_START_ERRORS` states with a start error ``e0 > 0``)."""
+    return int(np.count_nonzero(es.e0)) <= MAX_START_ERRORS
+
+
 def switched_bound(es: ErrorSystem, rows: np.ndarray, scale: np.ndarray, rho: float,
                    solver: str = "CLARABEL") -> np.ndarray | None:
     """Bound on ``|r' z|`` (K,) under ANY switching: the best verified
     common invariant ellipsoid over a few ``lam`` (None if none verifies).
-    ``scale`` (2n,) a rough size per coordinate (conditioning only)."""
-    if np.count_nonzero(es.e0) > 6:          # 2^k start vertices
+    ``scale`` (2n,) a rough size per coordinate (conditioning only).
+    None without solving when :func:`switched_applies` is False."""
+    if not switched_applies(es):
         return None
     s = np.maximum(np.asarray(scale, float), 1e-300)
     s = 2.0 ** np.round(np.log2(s))
