@@ -376,3 +376,94 @@ def test_final_fit_refused_for_one_parameter_keeps_the_structure():
     assert fit.connected(ir.spec) and len(ir.spec.thermal.nodes) == 3
     assert max(ir.rel_std.values()) > fit._identify.REL_STD_MAX
     _model.build(ir.spec)
+
+
+FAST_NODE = """
+name = "fast node"
+Ts = 0.1
+[thermal]
+nodes = ["a", "b"]
+C = [50.0, %s]
+loss = [0.3, 0.2]
+couplings = [{ a = "a", b = "b", g = 2.0 }]
+heaters = [{ name = "h", node = "b", gain = 1.0, max = 100.0 }]
+[[modes]]
+name = "on"
+[[modes]]
+name = "run"
+loss = { b = 0.6 }
+[sensor]
+T = 4.0
+[region]
+type = "ellipse"
+c = 0.4
+ra = 0.36
+rb = 0.4
+"""
+
+
+def _fast_node_log(n=4000):
+    """A step-and-switch log of the FAST_NODE plant with an almost massless
+    heated node b (C = 0.02 J/K: poles near 110-130 rad/s, |lambda| Ts > 2)."""
+    import tomllib
+
+    from pydesign.studies import data, identify
+
+    truth = _spec.Spec.model_validate(tomllib.loads(FAST_NODE % "0.02"))
+    t = np.arange(n) * 0.1
+    u = np.where((t // 60) % 2 == 0, 60.0, 10.0)[:, None]
+    mode = ((t // 90) % 2).astype(int)
+    amb = np.full(n, 25.0)
+    lg = data.Log(name="fast", t=t, mode=mode, u=u, y=amb.copy(), ambient=amb, theta_true=amb.copy(),
+                  columns=("t_s", "mode", "u_w", "y_c", "ambient_c", "theta_true_c"))
+    th, y = identify.simulate(truth, lg, x0="cold")
+    return truth, data.Log(name="fast", t=t, mode=mode, u=u, y=y, ambient=amb, theta_true=th,
+                           columns=lg.columns)
+
+
+def test_fast_node_is_capped_at_the_sampling_limit():
+    """A node with almost no heat capacity (its pole past model.build's
+    |lambda| Ts rule) is made quasi-static at the sampling limit: capacity
+    raised, every pole then within the rule; a model already within it is
+    returned as it is."""
+    import tomllib
+
+    from pydesign.studies import fit, identify
+
+    def ir_of(cb):
+        sp = _spec.Spec.model_validate(tomllib.loads(FAST_NODE % cb))
+        return identify.IdentResult(params={"C.a": 50.0, "C.b": float(cb)}, std={}, rel_std={},
+                                    rms_per_log={}, rms_per_mode={}, nodes=2, messages=(), spec=sp)
+
+    ok = ir_of("30.0")
+    assert fit.cap_fast_nodes(ok) == (ok, ())
+    ir = ir_of("0.02")
+    with pytest.raises(DesignError, match="too long for the fastest plant pole"):
+        _model.build(ir.spec)
+    new, capped = fit.cap_fast_nodes(ir)
+    assert capped == ("C.b",)
+    # b's own rate in the faster mode ("run": loss 0.6 + g 2.0) sits at MAX_POLE_TS / 2 / Ts
+    assert new.spec.thermal.C == pytest.approx([50.0, 2.0 * 2.6 * 0.1 / _model.MAX_POLE_TS])
+    assert new.params["C.b"] == new.spec.thermal.C[1] and "quasi-static: C.b" in new.messages[-1]
+    fast = max(np.max(np.abs(np.linalg.eigvals(a))) for a in _model.build(new.spec).A)
+    assert 0.5 * _model.MAX_POLE_TS < fast * 0.1 <= _model.MAX_POLE_TS
+    assert new.spec.thermal.couplings == ir.spec.thermal.couplings
+
+
+def test_fit_network_keeps_a_structure_with_a_massless_node():
+    """fit_network on a plant whose heated node is almost massless: the fit
+    drives that capacity towards 0; the result is capped, builds, and still
+    tracks the plant."""
+    import tomllib
+
+    from pydesign.studies import fit, identify
+
+    truth, lg = _fast_node_log()
+    tmpl = _spec.Spec.model_validate(tomllib.loads(FAST_NODE % "5.0"))
+    ir = fit.fit_network(tmpl, [lg], 2, "template", strict=False)
+    assert any("quasi-static" in m for m in ir.messages)
+    mdl = _model.build(ir.spec)
+    fast = max(np.max(np.abs(np.linalg.eigvals(a))) for a in mdl.A)
+    assert fast * 0.1 <= _model.MAX_POLE_TS
+    th, _ = identify.simulate(ir.spec, lg, x0="cold")
+    assert float(np.sqrt(np.mean((th - lg.theta_true) ** 2))) < 0.5

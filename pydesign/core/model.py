@@ -181,6 +181,11 @@ def _thermal_mode(th, mode, sensor_T: float, sensor_gain: float = 1.0,
     return A, B
 
 
+#: Largest accepted ``|lambda| Ts`` of a plant pole (:func:`build` refuses a
+#: faster one: the ZOH and the region design stay well conditioned).
+MAX_POLE_TS = 2.0
+
+
 #: State name of the first sensor stage of a two-pole sensor (``[sensor] T2``).
 SENSOR_STAGE1 = "sensor_stage1"
 
@@ -213,10 +218,10 @@ def build(spec) -> SwitchedModel:
     amb = spec.ambient
     ts = spec.Ts
     fastest = max(np.max(np.abs(np.linalg.eigvals(a))) for a in A)
-    if fastest * ts > 2.0:
-        # |lambda| Ts <= 2: the ZOH and the region design stay well conditioned
+    if fastest * ts > MAX_POLE_TS:
+        # |lambda| Ts <= MAX_POLE_TS: the ZOH and the region design stay well conditioned
         raise DesignError(f"Ts = {ts:g} s is too long for the fastest plant pole ({fastest:.3g} rad/s); "
-                          f"sample at least {fastest * ts / 2:.3g}x faster")
+                          f"sample at least {fastest * ts / MAX_POLE_TS:.3g}x faster")
     return SwitchedModel(
         mode_names=tuple(m.name for m in spec.modes),
         state_names=states,

@@ -335,6 +335,74 @@ def _override_template(template, overrides: str, shared: Sequence[str] = ()):
     return _paper._with(template, modes=modes)
 
 
+def cap_fast_nodes(ir):
+    """A fitted node with almost no heat capacity made quasi-static at the
+    sampling limit, so the structure is not lost to :func:`model.build`'s
+    ``|lambda| Ts <= MAX_POLE_TS`` rule.
+
+    Only when the fitted model breaks that rule: every node ``i`` whose own
+    rate ``|K_ii| / C_i`` (per mode) exceeds ``MAX_POLE_TS / (2 Ts)`` gets
+    ``C_i = 2 |K_ii| Ts / MAX_POLE_TS`` (its base value and each mode's
+    override, each raised to what the modes using it need). Gershgorin on
+    ``C^-1 K`` (row ``i``: centre ``K_ii / C_i``, radius ``sum_j G_ij / C_i
+    <= |K_ii| / C_i``) then bounds every network pole by ``max_i 2 |K_ii| /
+    C_i <= MAX_POLE_TS / Ts``; the capped node's own pole sits near ``|lambda|
+    Ts = MAX_POLE_TS / 2``. Conductances, losses and gains stay as fitted
+    (the node was already quasi-static: its lag was below one sample).
+
+    Parameters
+    ----------
+    ir : identify.IdentResult of a thermal fit.
+
+    Returns
+    -------
+    ir : the same result, or a copy with the raised capacities in ``spec``
+        and ``params`` and a message naming them.
+    capped : tuple of str, the raised capacity parameters (``C.<node>`` or
+        ``<mode>.C.<node>``).
+    """
+    spec = ir.spec
+    th, Ts = spec.thermal, spec.Ts
+    lim = _model.MAX_POLE_TS
+    try:
+        _model.build(spec)
+        return ir, ()
+    except DesignError:
+        pass
+    idx = {n: i for i, n in enumerate(th.nodes)}
+    N = len(th.nodes)
+    need = {}   # parameter name -> capacity it needs [J/K]
+    for m in spec.modes:
+        G = np.zeros((N, N))
+        for c in list(th.couplings) + list(m.couplings):   # mode entries replace base ones
+            G[idx[c.a], idx[c.b]] = G[idx[c.b], idx[c.a]] = c.g
+        loss = np.array([m.loss.get(n, v) for n, v in zip(th.nodes, th.loss)], float)
+        kii = G.sum(axis=1) + loss                          # |K_ii| [W/K]
+        for i, n in enumerate(th.nodes):
+            cap = m.C.get(n, th.C[i])
+            if 2.0 * kii[i] * Ts / cap > lim:
+                key = f"{m.name}.C.{n}" if n in m.C else f"C.{n}"
+                need[key] = max(need.get(key, 0.0), 2.0 * kii[i] * Ts / lim)
+    if not need:
+        return ir, ()
+    raw = spec.model_dump(exclude_none=True)
+    for key, v in need.items():
+        parts = key.split(".")
+        if len(parts) == 2:
+            raw["thermal"]["C"][idx[parts[1]]] = v
+        else:
+            next(d for d in raw["modes"] if d["name"] == parts[0])["C"][parts[2]] = v
+    params = dict(ir.params)
+    params.update(need)
+    capped = tuple(sorted(need))
+    msg = ("quasi-static: " + ", ".join(f"{k} {ir.params.get(k, float('nan')):.3g} -> {need[k]:.3g} J/K"
+                                        for k in capped)
+           + f" (raised to the sampling limit |lambda| Ts <= {lim:g}, Ts = {Ts:g} s)")
+    new = dataclasses.replace(ir, spec=_spec.Spec.model_validate(raw), params=params,
+                              messages=tuple(ir.messages) + (msg,))
+    return new, capped
+
+
 def fit_network(template, logs, N: int, overrides: str, strict: bool, ftol: float = FOLD_FTOL,
                 shared: Sequence[str] = (), keep_refused: bool = False):
     """``identify`` with the sensor fixed. ``strict``: refuse parameters the
@@ -351,15 +419,17 @@ def fit_network(template, logs, N: int, overrides: str, strict: bool, ftol: floa
     free = [net.names[i] for i in idx if net.names[i] != "T"
             and not (net.names[i].split(".")[0] in modes and net.names[i].split(".")[0] not in seen)]
     try:
-        return _identify.identify(logs, template, nodes=N, free=free, fix=[],
-                                  rel_std_max=_identify.REL_STD_MAX if strict else math.inf,
-                                  prune=strict, ftol=ftol)
+        ir = _identify.identify(logs, template, nodes=N, free=free, fix=[],
+                                rel_std_max=_identify.REL_STD_MAX if strict else math.inf,
+                                prune=strict, ftol=ftol)
     except DesignError as e:
         if not (keep_refused and getattr(e, "fit", None)):
             raise
         # the refused fit as it stands (parameters pruned so far at 0, the rest as
         # fitted): what a fold keeps, without solving the same problem again
-        return _identify._result(template, *e.fit, N)
+        ir = _identify._result(template, *e.fit, N)
+    # folds and final fit alike: what validation measured is what ships
+    return cap_fast_nodes(ir)[0]
 
 
 def final_network(template, logs, N: int, overrides: str, shared: Sequence[str] = (),
@@ -385,7 +455,8 @@ def final_network(template, logs, N: int, overrides: str, shared: Sequence[str] 
         why = str(e)[:160]
         if getattr(e, "fit", None):
             try:
-                ir = _identify._result(_override_template(template, overrides, shared), *e.fit, N)
+                ir = cap_fast_nodes(_identify._result(_override_template(template, overrides, shared),
+                                                      *e.fit, N))[0]
             except DesignError:
                 ir = None
     if ir is not None and connected(ir.spec):
