@@ -298,6 +298,8 @@ def make_parser() -> argparse.ArgumentParser:
     f.add_argument("--out", required=True, help="output folder: model.toml, <prefix>/, fit.json, report.html")
     f.add_argument("--config", help="template design file (mode names, ranges, prefix, fixed point); "
                                     "default: the bundled examples/fuser_template.toml (5 modes)")
+    f.add_argument("--jobs", type=int, help="worker processes for the candidates (default: env "
+                   "PYDESIGN_JOBS, else min(2, CPU count); 1 = serial; the result does not depend on it)")
     f.set_defaults(fn=cmd_fit)
     c = sub.add_parser("check", help="build generated C and compare with the integer model")
     c.add_argument("dir", help="an emitted folder (pydesign generate --out DIR)")

@@ -147,7 +147,7 @@ SMALL = {"nodes": [1, 2], "overrides": ["loss0"], "layer": [False], "struct_grid
 def small_fit(tmp_path_factory):
     from pydesign.studies import fit
 
-    fr = fit.fit(TRAIN, progress=None, grid=SMALL)
+    fr = fit.fit(TRAIN, progress=None, grid=SMALL, jobs=2)   # 2 workers (serial: the test below)
     out = tmp_path_factory.mktemp("fit")
     fit.write(fr, out)
     return fr, out
@@ -177,6 +177,35 @@ def test_fit_writes_a_design_file_generate_reproduces(small_fit, tmp_path):
     assert js["folds"] == "time-blocked halves"
     html = (out / "report.html").read_text()
     assert "Every candidate tried" in html and "<img" in html
+
+
+def test_fit_in_workers_is_byte_identical_to_serial(small_fit, tmp_path, monkeypatch):
+    """The small fit in 2 forked workers (the fixture) and serially: the same
+    model.toml, generated C, fit.json (but its timings) and candidate order."""
+    import json
+
+    from pydesign.studies import fit
+
+    fr, out = small_fit
+    lines = []
+    fs = fit.fit(TRAIN, progress=lines.append, grid=SMALL, jobs=1)
+    fit.write(fs, tmp_path)
+    assert (tmp_path / "model.toml").read_bytes() == (out / "model.toml").read_bytes()
+    for f in (out / fr.result.prefix).rglob("*"):
+        if f.is_file():
+            assert (tmp_path / f.relative_to(out)).read_bytes() == f.read_bytes()
+    js = [json.loads((d / "fit.json").read_text()) for d in (out, tmp_path)]
+    for j in js:
+        j.pop("timings_s")
+    assert json.dumps(js[0]) == json.dumps(js[1])          # as text: NaN scores compare equal
+    assert [c.label() for c in fs.candidates] == [c.label() for c in fr.candidates]
+    assert fs.notes == fr.notes and len(fs.candidates) >= 4
+    assert not any("worker processes" in m for m in lines)    # jobs=1: no pool
+    monkeypatch.setenv(fit.JOBS_ENV, "1")
+    assert fit.fit_jobs() == 1 and fit.fit_jobs(3) == 3
+    monkeypatch.setenv(fit.JOBS_ENV, "two")
+    with pytest.raises(DesignError, match="PYDESIGN_JOBS"):
+        fit.fit_jobs()
 
 
 def test_fit_observer_beats_raw_sensor_on_an_eval_log(small_fit):

@@ -50,6 +50,8 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import multiprocessing
+import os
 import sys
 import time
 from dataclasses import dataclass, field
@@ -844,6 +846,60 @@ class FitResult:
     notes: list
 
 
+
+# --------------------------------------------------------------------------
+# parallel orchestration: independent candidates on the machine's cores
+
+JOBS_ENV = "PYDESIGN_JOBS"
+_PMAP_FN = None   # the job of the current pool: a forked worker inherits it (no pickling of closures)
+
+
+def fit_jobs(jobs: int | None = None) -> int:
+    """Worker processes for :func:`fit`: ``jobs`` if given, else the env var
+    ``PYDESIGN_JOBS``, else ``min(2, os.cpu_count())``; 1 (serial) where
+    ``fork`` is unavailable (the workers inherit the fit's state by fork)."""
+    if jobs is None:
+        env = os.environ.get(JOBS_ENV, "").strip()
+        try:
+            jobs = int(env) if env else min(2, os.cpu_count() or 1)
+        except ValueError:
+            raise DesignError(f"{JOBS_ENV}={env!r}: expected a whole number of worker processes")
+    if jobs < 1:
+        raise DesignError(f"jobs = {jobs}: expected at least 1 worker process")
+    return jobs if "fork" in multiprocessing.get_all_start_methods() else 1
+
+
+def _pmap_init() -> None:
+    # one BLAS thread per worker: the workers already use the cores
+    from threadpoolctl import threadpool_limits
+    threadpool_limits(1)
+
+
+def _pmap_call(x):
+    return _PMAP_FN(x)
+
+
+def pmap(fn: Callable, items: Sequence, jobs: int):
+    """``map(fn, items)`` in ``jobs`` forked worker processes, results in the
+    order of ``items`` (never completion order: every later tie-break sees
+    the serial order). ``fn`` must not rely on mutating the caller's state
+    (a worker's writes are lost): it returns what it computed. Serial for
+    ``jobs`` 1 or a single item."""
+    global _PMAP_FN
+    items = list(items)
+    if jobs <= 1 or len(items) <= 1:
+        yield from map(fn, items)
+        return
+    from concurrent.futures import ProcessPoolExecutor
+    _PMAP_FN = fn
+    try:
+        with ProcessPoolExecutor(min(jobs, len(items)), mp_context=multiprocessing.get_context("fork"),
+                                 initializer=_pmap_init) as ex:
+            yield from ex.map(_pmap_call, items)
+    finally:
+        _PMAP_FN = None
+
+
 def _progress(msg: str) -> None:
     print(f"fit: {msg}", file=sys.stderr, flush=True)
 
@@ -863,7 +919,7 @@ MERGED_MODE = "single"
 
 def fit(train_paths: Sequence[str | Path], config: str | Path | None = None,
         progress: Callable[[str], None] | None = _progress, grid: dict | None = None,
-        merge_modes: bool = False) -> FitResult:
+        merge_modes: bool = False, jobs: int | None = None) -> FitResult:
     """Run the whole fit (see the module doc); nothing is written here.
 
     grid : optional overrides of the candidate grid, keys ``nodes`` (list of
@@ -873,8 +929,11 @@ def fit(train_paths: Sequence[str | Path], config: str | Path | None = None,
         (subset of :data:`SENSOR_MODELS`, simplest first) -- for tests.
     merge_modes : fit one model for all modes merged into one (:func:`merged`;
         the single-model observer of ``paper table1``).
+    jobs : worker processes for the independent candidates (None:
+        :func:`fit_jobs`); the result does not depend on it.
     """
     say = progress or (lambda m: None)
+    jobs = fit_jobs(jobs)
     t_start = time.perf_counter()
     timings, notes = {}, []
     template, _ = _spec.load(config if config is not None else _resources.example(DEFAULT_TEMPLATE))
@@ -961,14 +1020,34 @@ def fit(train_paths: Sequence[str | Path], config: str | Path | None = None,
         c.per_fold = per
         return c
 
-    for st in structures(tmpl_of, node_list, over_list, layer_list, contact_list):
+    def validate_job(c: Candidate) -> tuple:
+        # a worker's noise levels go back with its candidate (the caller's cache)
+        c = validate(c)
+        return c, {k: v for k, v in fold_levels.items() if k[:-1] == c.struct}
+
+    def validate_all(new: list) -> None:
+        """Validate ``new`` (in workers), append them to ``cands`` in order."""
+        for c, lv in pmap(validate_job, new, jobs):
+            for k, v in lv.items():
+                fold_levels.setdefault(k, v)
+            cands.append(c)
+
+    def fit_structure(st):
+        """Fold fits and region grid of one structure: (its fold models, its
+        region scale or None, its candidates, notes, progress lines); run in
+        a worker, so it returns everything instead of writing the caller's
+        lists (its fold models also go into this process's ``fold_models``,
+        which its candidates' validation reads)."""
+        out_notes, lines = [], []
+        log = say if jobs == 1 else lines.append   # a worker's lines are printed in order by the caller
+        mine = []
         ly, N, ov, ct = st
         tn = tmpl_of[ly, ct]
         what = (f"N = {N}{' (surface layer' + (', contacts on it)' if ct else ')') if ly else ''}, "
                 f"overrides {ov}")
         ok = True
         for f, (tr, ho) in enumerate(fls):
-            say(f"structure {what}: network fit on fold {f + 1}/{len(fls)}")
+            log(f"structure {what}: network fit on fold {f + 1}/{len(fls)}")
             # as the final fit (unidentifiable parameters pruned); a fold too
             # short for that keeps the refused fit as it stands -- unless its
             # pruning disconnects a node (a floating node is undetectable: no
@@ -983,23 +1062,35 @@ def fit(train_paths: Sequence[str | Path], config: str | Path | None = None,
                     fold_models[st + (f,)] = fit_network(tn, corr(tr), N, ov, strict=False,
                                                          shared=shared)
                 except DesignError as e:
-                    notes.append(f"{what}, fold {f + 1}: {e}")
+                    out_notes.append(f"{what}, fold {f + 1}: {e}")
                     ok = False
                     break
+        models = {k: v for k, v in fold_models.items() if k[:-1] == st}
         if not ok:
-            continue
+            return models, None, [], out_notes, lines
         try:
-            scale[st] = max(region_scale(fold_models[st + (f,)].spec, Tr) for f in range(len(fls)))
+            sc_st = max(region_scale(fold_models[st + (f,)].spec, Tr) for f in range(len(fls)))
         except DesignError as e:   # e.g. a fold fit with a pole too fast for Ts
-            notes.append(f"{what}: {e}")
-            continue
+            out_notes.append(f"{what}: {e}")
+            return models, None, [], out_notes, lines
         for at, ft in struct_grid:
-            c = validate(Candidate(N, ov, False, region_from(at / Tr, scale[st] * ft / Tr),
-                                   "feasibility", layer=ly, contacts=ct))
-            cands.append(c)
-        best = min((c.score for c in cands if c.struct == st and math.isfinite(c.score)),
-                   default=math.nan)
-        say(f"structure {what}: best validation RMS {best:.3f} K")
+            mine.append(validate(Candidate(N, ov, False, region_from(at / Tr, sc_st * ft / Tr),
+                                           "feasibility", layer=ly, contacts=ct)))
+        best = min((c.score for c in mine if math.isfinite(c.score)), default=math.nan)
+        log(f"structure {what}: best validation RMS {best:.3f} K")
+        return models, sc_st, mine, out_notes, lines
+
+    sts = list(structures(tmpl_of, node_list, over_list, layer_list, contact_list))
+    if jobs > 1:
+        say(f"structures: {len(sts)} candidate structures on {min(jobs, len(sts))} worker processes")
+    for st, (models, sc_st, mine, out_notes, lines) in zip(sts, pmap(fit_structure, sts, jobs)):
+        fold_models.update(models)
+        notes.extend(out_notes)
+        for line in lines:
+            say(line)
+        if sc_st is not None:
+            scale[st] = sc_st
+            cands.extend(mine)
     timings["structure_s"] = time.perf_counter() - t0
     ok = [c for c in cands if math.isfinite(c.score)]
     if not ok:
@@ -1020,23 +1111,27 @@ def fit(train_paths: Sequence[str | Path], config: str | Path | None = None,
             say(f"observer grid for N = {N}{' (surface layer)' if ly else ''}"
                 f"{' (contacts on it)' if ct else ''}, overrides {ov}, "
                 f"disturbance {'yes' if dist else 'no'}")
+            new = []
             for at in grid.get("alpha_T", ALPHA_T):
                 for ft in grid.get("fast_T", FAST_T):
                     c = Candidate(N, ov, dist, region_from(at / Tr, scale[st] * ft / Tr),
                                   "feasibility", layer=ly, contacts=ct)
                     if c.key() not in done:
                         done.add(c.key())
-                        cands.append(validate(c))
+                        new.append(c)
+            validate_all(new)
             okd = [c for c in cands if (c.struct, c.disturbance) == (st, dist)
                    and math.isfinite(c.score)]
             if okd:
                 b = min(okd, key=lambda c: c.score)
+                new = []
                 for obj in grid.get("objectives", OBJECTIVES):
                     for sc in (grid.get("noise_scales", NOISE_SCALES) if obj == "h2" else (1.0,)):
                         c = Candidate(N, ov, dist, b.region, obj, sc, layer=ly, contacts=ct)
                         if c.key() not in done:
                             done.add(c.key())
-                            cands.append(validate(c))
+                            new.append(c)
+                validate_all(new)
                 # the best objective setting on the next best regions too
                 okd = [c for c in cands if (c.struct, c.disturbance) == (st, dist)
                        and math.isfinite(c.score)]
@@ -1045,12 +1140,14 @@ def fit(train_paths: Sequence[str | Path], config: str | Path | None = None,
                 for c in sorted(okd, key=lambda c: c.score):
                     if c.region not in regs and c.region != top.region:
                         regs.append(c.region)
+                new = []
                 for reg in regs[:2]:
                     c = Candidate(N, ov, dist, reg, top.objective, top.noise_scale, layer=ly,
                                   contacts=ct)
                     if c.key() not in done:
                         done.add(c.key())
-                        cands.append(validate(c))
+                        new.append(c)
+                validate_all(new)
     timings["observer_s"] = time.perf_counter() - t0
 
     # 6. the winner: best validated candidate passing the full pipeline
@@ -1331,13 +1428,13 @@ def write(fr: FitResult, folder: Path) -> None:
 
 
 def cli_fit(args) -> int:
-    """``pydesign fit TRAIN.csv [...] --out DIR [--config TEMPLATE.toml]``."""
+    """``pydesign fit TRAIN.csv [...] --out DIR [--config TEMPLATE.toml] [--jobs N]``."""
     from ..atomic import atomic_dir
 
     out = Path(args.out)
     if out.exists() and (not out.is_dir() or (any(out.iterdir()) and not (out / "fit.json").exists())):
         raise DesignError(f"{out} exists and is not a previous fit output; refusing to replace it")
-    fr = fit(args.train, config=args.config)
+    fr = fit(args.train, config=args.config, jobs=getattr(args, "jobs", None))
     with atomic_dir(out) as tmp:
         _paper._plain_mode(tmp)
         write(fr, tmp)
