@@ -42,6 +42,7 @@ def main(argv=None) -> int:
     ap.add_argument("--out", help="fit output folder (default build/bench_fit_<unit>)")
     ap.add_argument("--json", help="write the figures here")
     ap.add_argument("--config", help="template for fit (default: its built-in fuser template)")
+    ap.add_argument("--jobs", type=int, help="fit's worker processes (default: its own, min(2, CPUs))")
     a = ap.parse_args(argv)
     folder = UNITS.get(a.unit.lower(), Path(a.unit))
     train = sorted(glob.glob(str(folder / "*train_*.csv")))
@@ -55,11 +56,12 @@ def main(argv=None) -> int:
         t0 = time.perf_counter()
         ru0 = resource.getrusage(resource.RUSAGE_CHILDREN)
         subprocess.run([sys.executable, "-m", "pydesign.cli", "fit", *train, "--out", str(out)]
-                       + (["--config", a.config] if a.config else []),
+                       + (["--config", a.config] if a.config else [])
+                       + (["--jobs", str(a.jobs)] if a.jobs else []),
                        check=True, cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)})
         t_fit = time.perf_counter() - t0
-        # CPU seconds of the fit: close to its wall time on an idle machine (the fit is
-        # single-threaded), and unlike wall time not inflated by other jobs' load
+        # CPU seconds of the fit, its worker processes included: unlike wall time not
+        # inflated by other jobs' load (with 2 workers, wall ~ CPU / 2 on an idle machine)
         ru = resource.getrusage(resource.RUSAGE_CHILDREN)
         cpu_fit = ru.ru_utime + ru.ru_stime - ru0.ru_utime - ru0.ru_stime
     sp, h = _spec.load(out / "model.toml")
