@@ -879,12 +879,14 @@ def _pmap_call(x):
     return _PMAP_FN(x)
 
 
-def pmap(fn: Callable, items: Sequence, jobs: int):
+def pmap(fn: Callable, items: Sequence, jobs: int, cost: Callable | None = None):
     """``map(fn, items)`` in ``jobs`` forked worker processes, results in the
     order of ``items`` (never completion order: every later tie-break sees
     the serial order). ``fn`` must not rely on mutating the caller's state
     (a worker's writes are lost): it returns what it computed. Serial for
-    ``jobs`` 1 or a single item."""
+    ``jobs`` 1 or a single item. ``cost(item)``: a relative run-time
+    estimate; the costliest items are submitted first (the pool's tail is
+    then short), the results still come in the order of ``items``."""
     global _PMAP_FN
     items = list(items)
     if jobs <= 1 or len(items) <= 1:
@@ -895,7 +897,10 @@ def pmap(fn: Callable, items: Sequence, jobs: int):
     try:
         with ProcessPoolExecutor(min(jobs, len(items)), mp_context=multiprocessing.get_context("fork"),
                                  initializer=_pmap_init) as ex:
-            yield from ex.map(_pmap_call, items)
+            order = sorted(range(len(items)), key=lambda i: -cost(items[i])) if cost else range(len(items))
+            futs = {i: ex.submit(_pmap_call, items[i]) for i in order}
+            for i in range(len(items)):
+                yield futs[i].result()
     finally:
         _PMAP_FN = None
 
@@ -1083,7 +1088,9 @@ def fit(train_paths: Sequence[str | Path], config: str | Path | None = None,
     sts = list(structures(tmpl_of, node_list, over_list, layer_list, contact_list))
     if jobs > 1:
         say(f"structures: {len(sts)} candidate structures on {min(jobs, len(sts))} worker processes")
-    for st, (models, sc_st, mine, out_notes, lines) in zip(sts, pmap(fit_structure, sts, jobs)):
+    # the fold fits grow with the states: N nodes (+1 for a surface layer), costliest submitted first
+    for st, (models, sc_st, mine, out_notes, lines) in zip(sts, pmap(fit_structure, sts, jobs,
+                                                                      cost=lambda st: st[1] + st[0])):
         fold_models.update(models)
         notes.extend(out_notes)
         for line in lines:
