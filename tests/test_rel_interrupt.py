@@ -133,6 +133,11 @@ def test_interrupt_at_random_moments(tmp_path, delay):
         time.sleep(delay)
         proc.send_signal(sig)
         _, err = proc.communicate(timeout=120)
+        if "init_import_site" in err:
+            # the signal came while the interpreter itself was starting (slow
+            # on a loaded machine), before any pydesign code ran: nothing written
+            assert not out.exists(), err
+            continue
         assert "Traceback" not in err, err
         assert proc.returncode in (0, 130, -int(sig)), (proc.returncode, err)
         if out.exists():

@@ -35,7 +35,7 @@ N_POINTS = 4 * 2 * 3 * 2          # coef x state x speed x realization
 N_CONDS = 2
 
 
-def run_cli(*args, timeout=600):
+def run_cli(*args, timeout=1800):   # a guard against hangs: the grid takes ~4 min alone, 10+ at load 12
     env = dict(os.environ)
     env.pop("PYDESIGN_DEBUG", None)
     return subprocess.run([sys.executable, "-m", "pydesign", *map(str, args)], capture_output=True,
