@@ -163,108 +163,16 @@ def test_mode_contraction_decays_at_the_spectral_rate_and_the_l1_bound_is_the_di
 # 2n = 10 >= ``quantize.STRUCTURED_ELLIPSOID_MIN_STATES`` dimensions, which
 # used to send it to the structured solver: 1.86 degC certified against
 # 0.206 adversarial at delta 16 bits (9.0x), 9.88 / 0.80 at 14 bits (12x).
-FIVE_STATE = """\
-name = "fuser unit"
-Ts = 0.1
-
-[thermal]
-nodes = ["surface", "roller", "pressure", "frame"]
-C = [54.0691, 3.45872, 78.776, 439.622]
-loss = [0.0, 0.457607, 0.0, 0.0]
-couplings = [
-  { a = "surface", b = "roller", g = 7.25983 },
-  { a = "roller", b = "pressure", g = 0.390158 },
-  { a = "roller", b = "frame", g = 0.0 },
-  { a = "pressure", b = "frame", g = 0.68198 },
-]
-heaters = [
-  { name = "lamp", unit = "W", min = 0.0, max = 750.0, node = "roller", gain = 0.85 },
-]
-
-[[modes]]
-name = "warmup"
-sensor_T = 3.302
-
-[[modes]]
-name = "standby"
-sensor_T = 3.2055
-
-[[modes]]
-name = "rotation"
-loss = { surface = 0.295164 }
-couplings = [
-  { a = "roller", b = "pressure", g = 1.60474 },
-]
-sensor_T = 3.6137
-
-[[modes]]
-name = "feeding"
-loss = { surface = 0.955101 }
-couplings = [
-  { a = "roller", b = "pressure", g = 1.41294 },
-]
-sensor_T = 3.6312
-
-[[modes]]
-name = "off"
-heater_gain = { lamp = 0.0 }
-sensor_T = 3.6669
-
-[sensor]
-T = 3.39456
-gain = 0.975307
-offset = 0.999
-min = -20.0
-max = 300.0
-
-[ambient]
-source = "runtime"
-value = 25.0
-min = 0.0
-max = 45.0
-
-[design]
-method = "discrete"
-objective = "h2"
-margin = 1e-06
-solver = "CLARABEL"
-process_noise = [0.1249, 0.1249, 0.1249, 0.1249, 0.001249]
-sensor_noise = 0.5205
-h2_aggregate = "sum"
-
-[c]
-prefix = "fuser_obs"
-
-[region]
-type = "ellipse"
-c = 1.78704
-ra = 1.75758
-rb = 1.78704
-
-[fixed_point]
-state_bits = 32
-coef_bits = 16
-scaling = "row"
-realization = "shift"
-temperature_frac_bits = 16
-state_bound = "ellipsoid"
-"""
+FIVE_STATE = Path(__file__).with_name("fuser_5state.toml")
 
 
-@pytest.fixture(scope="module")
-def five_state(tmp_path_factory):
-    path = tmp_path_factory.mktemp("five") / "fuser5.toml"
-    path.write_text(FIVE_STATE)
-    return path
-
-
-def test_five_state_error_system_bound_within_4x(five_state):
+def test_five_state_error_system_bound_within_4x():
     """The 5-state model's error-system ellipsoid (cvxpy + CLARABEL: the
     structured solver is kept for observers of STRUCTURED_ELLIPSOID_MIN_STATES
     states and more) is above the adversarial search and within 4x of it
     at 16 bits, delta form (measured 0.389 / 0.206 degC, 1.89x; at 14 bits
     1.46 / 0.69, 2.12x; one build: ~7 s)."""
-    c = pipeline.build(five_state, coef_bits=16, realization="delta").certificate
+    c = pipeline.build(FIVE_STATE, coef_bits=16, realization="delta").certificate
     assert c.certified and c.estimate_error_method == "ellipsoid"
     assert max(c.mode_error) <= c.estimate_error_bound
     assert c.adversarial_error <= c.estimate_error_bound <= 4 * c.adversarial_error, \

@@ -7,6 +7,8 @@ walk finds maximising vertices (vs brute force), Howard's fixpoint is the
 LP's, modes with the same F share a lookahead branch, progress lines."""
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -188,81 +190,8 @@ def test_post_fixpoint_from_a_polytope_that_is_not_invariant(system):
 
 
 # the 5-state model `make example` produced (m4cost-example: 4 nodes + sensor,
-# per-mode sensor lags, gain, offset), comments dropped
-FUSER_5STATE = """
-name = "fuser unit"
-Ts = 0.1
-[thermal]
-nodes = ["surface", "roller", "pressure", "frame"]
-C = [54.0691, 3.45872, 78.776, 439.622]
-loss = [0.0, 0.457607, 0.0, 0.0]
-couplings = [
-  { a = "surface", b = "roller", g = 7.25983 },
-  { a = "roller", b = "pressure", g = 0.390158 },
-  { a = "roller", b = "frame", g = 0.0 },
-  { a = "pressure", b = "frame", g = 0.68198 },
-]
-heaters = [
-  { name = "lamp", unit = "W", min = 0.0, max = 750.0, node = "roller", gain = 0.85 },
-]
-[[modes]]
-name = "warmup"
-sensor_T = 3.302
-[[modes]]
-name = "standby"
-sensor_T = 3.2055
-[[modes]]
-name = "rotation"
-loss = { surface = 0.295164 }
-couplings = [
-  { a = "roller", b = "pressure", g = 1.60474 },
-]
-sensor_T = 3.6137
-[[modes]]
-name = "feeding"
-loss = { surface = 0.955101 }
-couplings = [
-  { a = "roller", b = "pressure", g = 1.41294 },
-]
-sensor_T = 3.6312
-[[modes]]
-name = "off"
-heater_gain = { lamp = 0.0 }
-sensor_T = 3.6669
-[sensor]
-T = 3.39456
-gain = 0.975307
-offset = 0.999
-min = -20.0
-max = 300.0
-[ambient]
-source = "runtime"
-value = 25.0
-min = 0.0
-max = 45.0
-[design]
-method = "discrete"
-objective = "h2"
-margin = 1e-06
-solver = "CLARABEL"
-process_noise = [0.1249, 0.1249, 0.1249, 0.1249, 0.001249]
-sensor_noise = 0.5205
-h2_aggregate = "sum"
-[c]
-prefix = "fuser_obs"
-[region]
-type = "ellipse"
-c = 1.78704
-ra = 1.75758
-rb = 1.78704
-[fixed_point]
-state_bits = 32
-coef_bits = 16
-scaling = "row"
-realization = "shift"
-temperature_frac_bits = 16
-state_bound = "ellipsoid"
-"""
+# per-mode sensor lags, gain, offset)
+FUSER_5STATE = Path(__file__).with_name("fuser_5state.toml")
 
 
 @pytest.mark.slow
@@ -274,8 +203,7 @@ def test_five_state_fuser_gets_a_verified_polytope(tmp_path):
     2,877 / 12,118 / 39,628 / 819, reached 62-78 %; ~35 s CPU)."""
     from pydesign.core import pipeline, spec as _spec
 
-    path = tmp_path / "fuser5.toml"
-    path.write_text(FUSER_5STATE)
+    path = FUSER_5STATE
     model, sampled, des = pipeline.design_stage(_spec.load(path)[0])
     F, G = quantize.observer_matrices(sampled, des)
     lo, hi = quantize.input_box(model)
