@@ -1434,10 +1434,6 @@ def dc_preserving(coef, shift, fv, f_x, W, F, G, lo, hi, fT: int, ws: int, wc: i
     ``DC_TARGET_LSB``, the one with the smallest exact held-mode error bound
     (``errbound.mode_l1``) is kept; when none is, the one with the smallest
     mismatch (the nearest tables included)."""
-    from types import SimpleNamespace
-
-    from . import errbound
-
     M, n, nv = coef.shape
     d = nv - n
     m = d - 2
@@ -1481,45 +1477,73 @@ def dc_preserving(coef, shift, fv, f_x, W, F, G, lo, hi, fT: int, ws: int, wc: i
         ii, jj = np.array([p[0] for p in idx]), np.array([p[1] for p in idx])
         mu = S[k, ii, jj] * lsb[ii, jj] * 2.0 ** fT                 # first-order error per unit [LSB]
         mu = np.maximum(mu, 1e-6 * mu.max())
-        cands = [(coef[k].copy(), np.abs(r0).sum())]
-        for om in DC_WEIGHTS:
-            c, phi, r = coef[k].astype(np.int64).copy(), phi0, r0
-            for _ in range(2):
-                free = np.ones(len(ii), dtype=bool)
-                for _ in range(4):       # a coefficient that would change sign stays where it is
-                    fi, fj = ii[free], jj[free]
-                    A = phi[fi, None] * lsb[fi, fj, None] * Z[fj] * wmax[None, :]     # (P, d) LSB per unit
-                    rho = c[fi, fj] - cf[fi, fj]
-                    Bred, Uu = _lll(np.hstack([np.diag(mu[free]), om * A]))
-                    step = _babai(Bred, Uu, -np.concatenate([mu[free] * rho, om * r]))
-                    flip = np.sign(c[fi, fj] + step) != np.sign(coef[k, fi, fj])
-                    if not flip.any():
-                        break
-                    free[np.flatnonzero(free)[flip]] = False
-                c = c.copy()
-                c[fi, fj] += step
-                if not admissible(c):
-                    break
-                phi, r = mismatch(c.astype(float))
-                cands.append((c.copy(), np.abs(r).sum()))
-                if np.abs(r).sum() <= 0.05 * DC_TARGET_LSB:
-                    break
-        good = [c for c, v in cands if v <= DC_TARGET_LSB]
-        if not good:
-            out[k] = min(cands, key=lambda t: t[1])[0]
-            continue
-        best = None
-        for c in good:
+        cands = _dc_candidates(coef[k].astype(np.int64), coef[k], cf, ii, jj, mu, lsb, Z, wmax, phi0, r0,
+                               admissible, mismatch)
+
+        def tables(c):
             F_hat, G_hat, _ = _dyadic_tables(c[None], shift[k:k + 1], fv, f_x, ws, delta)
-            qk = SimpleNamespace(n_modes=1, n_states=n, F=F[k:k + 1], G=G[k:k + 1], F_hat=F_hat,
-                                 G_hat=G_hat, f_x=np.asarray(f_x), f_T=fT)
-            b = errbound.mode_l1(errbound.error_system(qk, lo, hi, float(lo[m]), float(hi[m])), 0, row,
-                                 rel_tol=1e-3)
-            v = float("inf") if b is None else float(b[0])
-            if best is None or v < best[0]:
-                best = (v, c)
-        out[k] = best[1]
+            return F_hat, G_hat
+
+        out[k] = _dc_pick(cands, tables, F[k:k + 1], G[k:k + 1], n, f_x, fT, lo, hi, m, row)
     return out
+
+
+def _dc_candidates(c0, sign_ref, cf, ii, jj, mu, lsb, Z, wmax, phi0, r0, admissible, mismatch) -> list:
+    """The lattice search of the DC-preserving rounding (shared by the row
+    and the split tables): from the integers ``c0`` (n, nv), nearest-plane
+    steps on the entries ``(ii, jj)`` that trade the first-order dynamic
+    error (weights ``mu`` [LSB per unit]) against the DC mismatch ``r`` (of
+    ``mismatch(c)``, [LSB]) for each weight of ``DC_WEIGHTS``; an entry that
+    would change sign against ``sign_ref`` stays where it is. Returns
+    ``[(c, |r|_1)]``, the start first."""
+    cands = [(c0.copy(), np.abs(r0).sum())]
+    for om in DC_WEIGHTS:
+        c, phi, r = c0.copy(), phi0, r0
+        for _ in range(2):
+            free = np.ones(len(ii), dtype=bool)
+            for _ in range(4):       # a coefficient that would change sign stays where it is
+                fi, fj = ii[free], jj[free]
+                A = phi[fi, None] * lsb[fi, fj, None] * Z[fj] * wmax[None, :]     # (P, d) LSB per unit
+                rho = c[fi, fj] - cf[fi, fj]
+                Bred, Uu = _lll(np.hstack([np.diag(mu[free]), om * A]))
+                step = _babai(Bred, Uu, -np.concatenate([mu[free] * rho, om * r]))
+                flip = np.sign(c[fi, fj] + step) != np.sign(sign_ref[fi, fj])
+                if not flip.any():
+                    break
+                free[np.flatnonzero(free)[flip]] = False
+            c = c.copy()
+            c[fi, fj] += step
+            if not admissible(c):
+                break
+            phi, r = mismatch(c.astype(float))
+            cands.append((c.copy(), np.abs(r).sum()))
+            if np.abs(r).sum() <= 0.05 * DC_TARGET_LSB:
+                break
+    return cands
+
+
+def _dc_pick(cands, tables, F, G, n, f_x, fT, lo, hi, m, row):
+    """Of the candidates within ``DC_TARGET_LSB``, the one with the smallest
+    held-mode error bound of the estimate ``row`` (``tables(c)`` -> the
+    one-mode ``F_hat, G_hat``); if none is within, the smallest mismatch."""
+    from types import SimpleNamespace
+
+    from . import errbound
+
+    good = [c for c, v in cands if v <= DC_TARGET_LSB]
+    if not good:
+        return min(cands, key=lambda t: t[1])[0]
+    best = None
+    for c in good:
+        F_hat, G_hat = tables(c)
+        qk = SimpleNamespace(n_modes=1, n_states=n, F=F, G=G, F_hat=F_hat, G_hat=G_hat,
+                             f_x=np.asarray(f_x), f_T=fT)
+        b = errbound.mode_l1(errbound.error_system(qk, lo, hi, float(lo[m]), float(hi[m])), 0, row,
+                             rel_tol=1e-3)
+        v = float("inf") if b is None else float(b[0])
+        if best is None or v < best[0]:
+            best = (v, c)
+    return best[1]
 
 
 # ------------------------------------------- split scaling (innovation form)
@@ -1625,10 +1649,6 @@ def dc_split(mant, sexp, shift, fv, f_x, F, G, s_y: int, lo, hi, fT: int, ws: in
     innovation column acting on ``y - x_s``. Same exponents, shifts and
     zero pattern; no mantissa changes sign or leaves ``wc`` bits; every
     row's accumulator bound is re-proved. Returns the mantissas (M, n, nv)."""
-    from types import SimpleNamespace
-
-    from . import errbound
-
     M, n, nv = mant.shape
     d = nv - n
     m = d - 2
@@ -1682,42 +1702,11 @@ def dc_split(mant, sexp, shift, fv, f_x, F, G, s_y: int, lo, hi, fT: int, ws: in
         Sn[:, jn] = S[k][:, n + m]
         mu = Sn[ii, jj] * lsb[ii, jj] * 2.0 ** fT
         mu = np.maximum(mu, 1e-6 * mu.max())
-        cands = [(out[k].copy(), np.abs(r0).sum())]
-        for om in DC_WEIGHTS:
-            c, phi, r = out[k].copy(), phi0, r0
-            for _ in range(2):
-                free = np.ones(len(ii), dtype=bool)
-                for _ in range(4):       # a mantissa that would change sign stays where it is
-                    fi, fj = ii[free], jj[free]
-                    A = phi[fi, None] * lsb[fi, fj, None] * Zn[fj] * wmax[None, :]
-                    rho = c[fi, fj] - cf[fi, fj]
-                    Bred, Uu = _lll(np.hstack([np.diag(mu[free]), om * A]))
-                    step = _babai(Bred, Uu, -np.concatenate([mu[free] * rho, om * r]))
-                    flip = np.sign(c[fi, fj] + step) != np.sign(mant[k, fi, fj])
-                    if not flip.any():
-                        break
-                    free[np.flatnonzero(free)[flip]] = False
-                c = c.copy()
-                c[fi, fj] += step
-                if not admissible(c):
-                    break
-                phi, r = mismatch(c.astype(float))
-                cands.append((c.copy(), np.abs(r).sum()))
-                if np.abs(r).sum() <= 0.05 * DC_TARGET_LSB:
-                    break
-        good = [c for c, v in cands if v <= DC_TARGET_LSB]
-        if not good:
-            out[k] = min(cands, key=lambda t: t[1])[0]
-            continue
-        best = None
-        for c in good:
-            _, eq, _, _, F_hat, G_hat = _split_assemble(c[None], sexp, shift[k:k + 1], fv, f_x, s_y, fT, ws, delta)
-            qk = SimpleNamespace(n_modes=1, n_states=n, F=F[k:k + 1], G=G[k:k + 1], F_hat=F_hat,
-                                 G_hat=G_hat, f_x=np.asarray(f_x), f_T=fT)
-            b = errbound.mode_l1(errbound.error_system(qk, lo, hi, float(lo[m]), float(hi[m])), 0, row,
-                                 rel_tol=1e-3)
-            v = float("inf") if b is None else float(b[0])
-            if best is None or v < best[0]:
-                best = (v, c)
-        out[k] = best[1]
+        cands = _dc_candidates(out[k].copy(), mant[k], cf, ii, jj, mu, lsb, Zn, wmax, phi0, r0,
+                               admissible, mismatch)
+
+        def tables(c):
+            return _split_assemble(c[None], sexp, shift[k:k + 1], fv, f_x, s_y, fT, ws, delta)[4:]
+
+        out[k] = _dc_pick(cands, tables, F[k:k + 1], G[k:k + 1], n, f_x, fT, lo, hi, m, row)
     return out
